@@ -33,6 +33,7 @@ from .kinematics import (
     ee_positions,
     forward_kinematics,
     inverse_kinematics,
+    inverse_kinematics_many,
 )
 from .wheels import N_WHEELS, combine_wheel_torques, split_wheel_torques
 
@@ -66,6 +67,7 @@ __all__ = [
     "gravity_vector",
     "inertia_matrix",
     "inverse_kinematics",
+    "inverse_kinematics_many",
     "kinetic_energy",
     "load_description",
     "load_model",

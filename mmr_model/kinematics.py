@@ -26,6 +26,7 @@ __all__ = [
     "ee_positions",
     "forward_kinematics",
     "inverse_kinematics",
+    "inverse_kinematics_many",
 ]
 
 
@@ -253,4 +254,59 @@ def inverse_kinematics(
         phi[idx] = a
     if kin.roll_joint is not None:
         phi[kin.roll_joint] = phi_roll
+    return phi
+
+
+def inverse_kinematics_many(
+    kin: Kinematics,
+    poses: np.ndarray,
+    base_xy: np.ndarray,
+    theta: np.ndarray,
+    *,
+    phi_roll: float = 0.0,
+    elbow: int = 1,
+    lateral_tol_m: float = 1e-6,
+) -> np.ndarray:
+    """`inverse_kinematics` without `previous`, for K poses at once: rows of `poses` (K x 5),
+    `base_xy` (K x 2) and `theta` (K), the same closed form and the same `elbow` branch; K x n_m.
+
+    A whole trajectory's references are solved in one pass instead of one Python call per sample.
+    A row it cannot solve raises the error `inverse_kinematics` raises for that row (the first such
+    row).
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 5)
+    base_xy = np.asarray(base_xy, dtype=float).reshape(-1, 2)
+    theta = np.asarray(theta, dtype=float).reshape(-1)
+    pitches = kin.pitch_joints
+    if len(pitches) not in (2, 3):
+        raise IKError(f"closed-form IK handles arms with 2 or 3 pitch joints, this one has {len(pitches)}")
+    x, y, z, psi, zeta = poses.T
+    phi = np.zeros((poses.shape[0], kin.n_m))
+    phi[:, 0] = theta - zeta  # eq. 18
+    dx = x - (base_xy[:, 0] + kin.L_x * np.cos(theta))
+    dy = y - (base_xy[:, 1] + kin.L_x * np.sin(theta))
+    cz, sz = np.cos(zeta), np.sin(zeta)
+    reach = dx * cz + dy * sz
+    lateral = -dx * sz + dy * cz
+    rw, hw = reach - kin.r_b, z - kin.z0
+    if len(pitches) == 3:  # remove the last link, whose direction psi fixes (eq. 19)
+        last = kin.pitch_lengths[2]
+        rw = rw - last * np.sin(psi)
+        hw = hw - last * np.cos(psi)
+    l1, l2 = kin.pitch_lengths[0], kin.pitch_lengths[1]
+    c = (rw * rw + hw * hw - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    bad = (np.abs(lateral) > lateral_tol_m) | (c > 1.0 + 1e-12) | (c < -1.0 - 1e-12)
+    if bad.any():
+        i = int(np.argmax(bad))
+        inverse_kinematics(kin, poses[i], base_xy[i], float(theta[i]), phi_roll=phi_roll, elbow=elbow,
+                           lateral_tol_m=lateral_tol_m)
+        raise AssertionError(f"row {i}: refused by the batch, solved one by one")  # the two must agree
+    a2 = (1.0 if elbow >= 0 else -1.0) * np.arccos(np.clip(c, -1.0, 1.0))
+    a1 = np.arctan2(rw, hw) - np.arctan2(l2 * np.sin(a2), l1 + l2 * np.cos(a2))
+    sol = [a1, a2] + ([psi - a1 - a2] if len(pitches) == 3 else [])
+    two_pi = 2.0 * math.pi
+    for idx, a in zip(pitches, sol, strict=True):
+        phi[:, idx] = a - two_pi * np.round(a / two_pi)  # math.remainder(a, 2 pi): n rounded half to even
+    if kin.roll_joint is not None:
+        phi[:, kin.roll_joint] = phi_roll
     return phi

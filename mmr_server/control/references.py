@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmr_model import Kinematics, inverse_kinematics
+from mmr_model import Kinematics, inverse_kinematics_many
 
 __all__ = [
     "ArmPoseSegment",
@@ -86,48 +86,62 @@ def heading_eq49(xd: float, yd: float, n_c: int) -> float:
 _V_EPS = 1e-12  # below this speed the heading is undefined and eq. 24 is 0/0
 
 
-def base_reference(b: BaseDerivatives) -> tuple[tuple[float, float, float], tuple[float, float], tuple[float, float]]:
-    """(x_d, y_d, theta_d), (v_d, theta_dot_d), (v_dot_d, theta_ddot_d) by eqs. 23-24."""
-    v2 = b.xd * b.xd + b.yd * b.yd
-    v = math.sqrt(v2)
-    if v < _V_EPS:
-        # Sec. 5.1: theta_dot_d = 0 where v_d = 0. Starting from rest the speed grows like |a| t.
-        return (b.x, b.y, b.heading), (0.0, 0.0), (math.hypot(b.xdd, b.ydd), 0.0)
-    theta = math.atan2(b.yd, b.xd)  # eq. 23, then onto the analytic branch (eq. 49's 2 pi n_c)
-    theta += 2.0 * math.pi * round((b.heading - theta) / (2.0 * math.pi))
-    cross = b.xd * b.ydd - b.xdd * b.yd
-    theta_dot = cross / v2  # eq. 24
-    v_dot = (b.xd * b.xdd + b.yd * b.ydd) / v
-    theta_ddot = (b.xd * b.yddd - b.xddd * b.yd) / v2 - 2.0 * theta_dot * v_dot / v
-    return (b.x, b.y, theta), (v, theta_dot), (v_dot, theta_ddot)
+def base_reference(b: BaseDerivatives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x_d, y_d, theta_d), (v_d, theta_dot_d), (v_dot_d, theta_ddot_d) by eqs. 23-24.
+
+    Fields may be floats or arrays of one shape; the results stack them on a last axis (3, 2, 2).
+    """
+    x, y, xd, yd, xdd, ydd, xddd, yddd, heading = np.broadcast_arrays(
+        *(np.asarray(f, dtype=float) for f in (b.x, b.y, b.xd, b.yd, b.xdd, b.ydd, b.xddd, b.yddd, b.heading))
+    )
+    v2 = xd * xd + yd * yd
+    v = np.sqrt(v2)
+    moving = v >= _V_EPS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.arctan2(yd, xd)  # eq. 23, then onto the analytic branch (eq. 49's 2 pi n_c)
+        theta = theta + 2.0 * np.pi * np.round((heading - theta) / (2.0 * np.pi))
+        theta_dot = (xd * ydd - xdd * yd) / v2  # eq. 24
+        v_dot = (xd * xdd + yd * ydd) / v
+        theta_ddot = (xd * yddd - xddd * yd) / v2 - 2.0 * theta_dot * v_dot / v
+    # Sec. 5.1: theta_dot_d = 0 where v_d = 0. Starting from rest the speed grows like |a| t.
+    theta = np.where(moving, theta, heading)
+    v_dot = np.where(moving, v_dot, np.hypot(xdd, ydd))
+    zero = np.zeros_like(v)
+    v, theta_dot, theta_ddot = (np.where(moving, a, zero) for a in (v, theta_dot, theta_ddot))
+    return np.stack([x, y, theta], -1), np.stack([v, theta_dot], -1), np.stack([v_dot, theta_ddot], -1)
 
 
 class Segment(ABC):
-    """One stage of a trajectory on t0 < t <= t1 (the first segment also owns t0)."""
+    """One stage of a trajectory on t0 < t <= t1 (the first segment also owns t0).
+
+    `base`, `arm` and `sample` take a time or an array of times: a whole run's ticks are sampled in
+    one pass (`ReferenceTable`).
+    """
 
     t0: float
     t1: float
 
     @abstractmethod
-    def base(self, t: float) -> BaseDerivatives: ...
+    def base(self, t) -> BaseDerivatives: ...
 
     @abstractmethod
-    def arm(self, t: float, base_q: tuple[float, float, float]) -> np.ndarray:
-        """Arm angles phi_d at t, given the base's desired (x_d, y_d, theta_d) at t."""
+    def arm(self, t, base_q: np.ndarray) -> np.ndarray:
+        """Arm angles phi_d at t (..., n_m), given the base's desired (x_d, y_d, theta_d) at t (..., 3)."""
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
         qb, eb, ebd = base_reference(self.base(t))
         phis = []
         for j in (-2, -1, 1, 2):
             tj = t + j * _H_S
-            qbj, _, _ = base_reference(self.base(tj))
-            phis.append(self.arm(tj, qbj))
+            phis.append(self.arm(tj, base_reference(self.base(tj))[0]))
         phi = self.arm(t, qb)
         pm2, pm1, pp1, pp2 = phis
         h = _H_S
         phi_dot = (pm2 - 8.0 * pm1 + 8.0 * pp1 - pp2) / (12.0 * h)
         phi_ddot = (-pm2 + 16.0 * pm1 - 30.0 * phi + 16.0 * pp1 - pp2) / (12.0 * h * h)
-        return np.r_[qb, phi], np.r_[eb, phi_dot], np.r_[ebd, phi_ddot]
+        return (np.concatenate([qb, phi], -1), np.concatenate([eb, phi_dot], -1),
+                np.concatenate([ebd, phi_ddot], -1))
 
 
 @dataclass(frozen=True)
@@ -138,10 +152,14 @@ class _ArmIK:
     elbow: int = 1
     phi_roll: float = 0.0
 
-    def solve(self, pose: np.ndarray, base_q: tuple[float, float, float]) -> np.ndarray:
-        return inverse_kinematics(
-            self.kin, pose, base_q[:2], base_q[2], elbow=self.elbow, phi_roll=self.phi_roll, lateral_tol_m=1e-7
+    def solve(self, pose: np.ndarray, base_q: np.ndarray) -> np.ndarray:
+        """phi (..., n_m) for poses (..., 5) and base (x, y, theta) (..., 3)."""
+        pose, base_q = np.asarray(pose), np.asarray(base_q).reshape(-1, 3)
+        phi = inverse_kinematics_many(
+            self.kin, pose, base_q[:, :2], base_q[:, 2], elbow=self.elbow, phi_roll=self.phi_roll,
+            lateral_tol_m=1e-7,
         )
+        return phi.reshape(pose.shape[:-1] + (self.kin.n_m,))
 
 
 @dataclass(frozen=True)
@@ -164,16 +182,16 @@ class CircleSegment(Segment):
     ik: _ArmIK
     heading0: float = math.pi / 2  # theta_d at delta = 0 (the branch of eq. 49)
 
-    def _delta(self, t: float) -> tuple[float, float, float, float]:
+    def _delta(self, t):
         w = 2.0 * math.pi / (self.t1 - self.t0)
-        tau = t - self.t0
-        s, c = math.sin(w * tau), math.cos(w * tau)
+        tau = np.asarray(t, dtype=float) - self.t0
+        s, c = np.sin(w * tau), np.cos(w * tau)
         return w * tau - s, w * (1.0 - c), w * w * s, w * w * w * c
 
-    def base(self, t: float) -> BaseDerivatives:
+    def base(self, t) -> BaseDerivatives:
         d, dd, ddd, dddd = self._delta(t)
         r = self.r_d
-        s, c = math.sin(d), math.cos(d)
+        s, c = np.sin(d), np.cos(d)
         return BaseDerivatives(
             x=self.centre[0] + r * c,
             y=self.centre[1] + r * s,
@@ -186,18 +204,12 @@ class CircleSegment(Segment):
             heading=d + self.heading0,
         )
 
-    def arm(self, t: float, base_q: tuple[float, float, float]) -> np.ndarray:
-        d = self._delta(t)[0]
-        d_ef = d + math.asin(self.ik.kin.L_x / self.r_ef)
-        pose = np.array(
-            [
-                self.centre[0] + self.r_ef * math.cos(d_ef),
-                self.centre[1] + self.r_ef * math.sin(d_ef),
-                self.z_ef,
-                self.psi_ef,
-                base_q[2] + self.zeta_offset,  # eq. 50
-            ]
-        )
+    def arm(self, t, base_q: np.ndarray) -> np.ndarray:
+        d_ef = self._delta(t)[0] + math.asin(self.ik.kin.L_x / self.r_ef)
+        x = self.centre[0] + self.r_ef * np.cos(d_ef)
+        y = self.centre[1] + self.r_ef * np.sin(d_ef)
+        zeta = base_q[..., 2] + self.zeta_offset  # eq. 50
+        pose = np.stack([x, y, np.full_like(x, self.z_ef), np.full_like(x, self.psi_ef), zeta], -1)
         return self.ik.solve(pose, base_q)
 
 
@@ -216,12 +228,12 @@ class JointInterpolationSegment(Segment):
     phi1: tuple[float, ...]
     heading: float  # the line's direction (eq. 49 gives pi/2 for motion along +y)
 
-    def _p(self, t: float) -> tuple[float, float, float, float]:
+    def _p(self, t):
         T = self.t1 - self.t0
-        p, dp, ddp, dddp = soft_step((t - self.t0) / T)
+        p, dp, ddp, dddp = soft_step((np.asarray(t, dtype=float) - self.t0) / T)
         return p, dp / T, ddp / T**2, dddp / T**3
 
-    def base(self, t: float) -> BaseDerivatives:
+    def base(self, t) -> BaseDerivatives:
         p, dp, ddp, dddp = self._p(t)
         dx = self.end_xy[0] - self.start_xy[0]
         dy = self.end_xy[1] - self.start_xy[1]
@@ -234,11 +246,11 @@ class JointInterpolationSegment(Segment):
             ydd=dy * ddp,
             xddd=dx * dddp,
             yddd=dy * dddp,
-            heading=self.heading,
+            heading=np.full_like(p, self.heading),
         )
 
-    def arm(self, t: float, base_q: tuple[float, float, float]) -> np.ndarray:
-        p = self._p(t)[0]
+    def arm(self, t, base_q: np.ndarray) -> np.ndarray:
+        p = self._p(t)[0][..., None]
         a, b = np.asarray(self.phi0), np.asarray(self.phi1)
         return a + (b - a) * p
 
@@ -258,12 +270,13 @@ class ArmPoseSegment(Segment):
     pose1: tuple[float, ...]
     ik: _ArmIK
 
-    def base(self, t: float) -> BaseDerivatives:
+    def base(self, t) -> BaseDerivatives:
+        z = np.zeros_like(np.asarray(t, dtype=float))
         x, y = self.base_xy
-        return BaseDerivatives(x, y, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.heading)
+        return BaseDerivatives(x + z, y + z, z, z, z, z, z, z, self.heading + z)
 
-    def arm(self, t: float, base_q: tuple[float, float, float]) -> np.ndarray:
-        p = soft_step((t - self.t0) / (self.t1 - self.t0))[0]
+    def arm(self, t, base_q: np.ndarray) -> np.ndarray:
+        p = soft_step((np.asarray(t, dtype=float) - self.t0) / (self.t1 - self.t0))[0][..., None]
         a, b = np.asarray(self.pose0), np.asarray(self.pose1)
         return self.ik.solve(a + (b - a) * p, base_q)
 
@@ -287,22 +300,37 @@ class Trajectory:
                 raise ValueError(f"segments must join: one ends at {a.t1} s, the next starts at {b.t0} s")
         self.segments = tuple(segments)
         self.t_end = segments[-1].t1
+        self._t1 = np.array([seg.t1 for seg in segments])
 
-    def stage_at(self, t: float) -> int:
+    def stage_at(self, t):
+        """The stage owning t: the first whose t1 >= t (the last one after the end); t may be an array."""
+        return np.minimum(np.searchsorted(self._t1, t, side="left"), len(self.segments) - 1)
+
+    def sample_many(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """q_d, eta_d, eta_dot_d and the stage at every time of `t` (1-D), each segment in one pass."""
+        t = np.asarray(t, dtype=float)
+        stage = self.stage_at(t)
+        n = None
+        out = None
         for i, seg in enumerate(self.segments):
-            if t <= seg.t1:
-                return i
-        return len(self.segments) - 1
+            rows = np.flatnonzero(stage == i)
+            if rows.size == 0:
+                continue
+            tc = np.clip(t[rows], seg.t0, seg.t1)
+            q_d, eta_d, eta_dot_d = seg.sample(tc)
+            held = tc != t[rows]  # held end: at rest there
+            eta_d[held] = 0.0
+            eta_dot_d[held] = 0.0
+            if out is None:
+                n = q_d.shape[-1]
+                out = (np.empty((t.size, n)), np.empty((t.size, n - 1)), np.empty((t.size, n - 1)))
+            for a, v in zip(out, (q_d, eta_d, eta_dot_d), strict=True):
+                a[rows] = v
+        return (*out, stage)
 
     def sample(self, t: float) -> ReferenceSample:
-        i = self.stage_at(t)
-        seg = self.segments[i]
-        tc = min(max(t, seg.t0), seg.t1)
-        q_d, eta_d, eta_dot_d = seg.sample(tc)
-        if tc != t:  # held end: at rest there
-            eta_d[:] = 0.0
-            eta_dot_d[:] = 0.0
-        return ReferenceSample(q_d, eta_d, eta_dot_d, i)
+        q_d, eta_d, eta_dot_d, stage = self.sample_many(np.array([t]))
+        return ReferenceSample(q_d[0], eta_d[0], eta_dot_d[0], int(stage[0]))
 
 
 class ReferenceTable:
@@ -313,13 +341,11 @@ class ReferenceTable:
 
     def __init__(self, trajectory: Trajectory, period_s: float, n_ticks: int, n: int):
         self.period_s = period_s
-        self.q_d = np.empty((n_ticks, n))
-        self.eta_d = np.empty((n_ticks, n - 1))
-        self.eta_dot_d = np.empty((n_ticks, n - 1))
-        self.stage = np.empty(n_ticks, dtype=np.int16)
-        for k in range(n_ticks):
-            s = trajectory.sample(k * period_s)
-            self.q_d[k], self.eta_d[k], self.eta_dot_d[k], self.stage[k] = s.q_d, s.eta_d, s.eta_dot_d, s.stage
+        q_d, eta_d, eta_dot_d, stage = trajectory.sample_many(np.arange(n_ticks) * period_s)
+        if q_d.shape[1] != n:
+            raise ValueError(f"the trajectory has {q_d.shape[1]} coordinates, the robot {n}")
+        self.q_d, self.eta_d, self.eta_dot_d = q_d, eta_d, eta_dot_d
+        self.stage = stage.astype(np.int16)
         for a in (self.q_d, self.eta_d, self.eta_dot_d, self.stage):
             a.setflags(write=False)
 

@@ -88,7 +88,7 @@ def test_heading_is_eq_49_unwrapped_over_one_cycle(youbot):
 def test_theta_dot_is_zero_where_v_is_zero():
     b = BaseDerivatives(1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, heading=math.pi / 2)
     q, eta, eta_dot = base_reference(b)
-    assert q == (1.0, 2.0, math.pi / 2) and eta == (0.0, 0.0) and eta_dot == (0.0, 0.0)
+    assert q.tolist() == [1.0, 2.0, math.pi / 2] and eta.tolist() == [0.0, 0.0] and eta_dot.tolist() == [0.0, 0.0]
 
 
 def test_circle_arm_reference_reaches_the_desired_pose_with_consistent_rates(youbot):
@@ -143,3 +143,28 @@ def test_trajectory_holds_its_end(youbot):
     end, after = traj.sample(24.0), traj.sample(25.0)
     np.testing.assert_allclose(after.q_d, end.q_d)
     assert not after.eta_d.any() and not after.eta_dot_d.any()
+
+
+@pytest.mark.parametrize("kind", ["box", "circle"])
+def test_reference_table_rows_equal_the_trajectory_sampled_one_time_at_a_time(youbot, kind):
+    """The table solves each stage's ticks in one pass; a row must be what sampling that tick alone
+    gives, at the stage joins and past the end (held, at rest) too."""
+    from mmr_server.control.references import ReferenceTable
+
+    ref = (BoxMasterReference(kind="box_master") if kind == "box" else
+           CircleReference(kind="circle", t_end_s=24.0, centre_m=(-1, 0), r_d_m=1, r_ef_m=1.3, z_ef_m=0.46))
+    traj = _trajectory(ref, youbot, elbow=1)
+    period_s = 0.0028
+    n_ticks = round((traj.t_end + 0.5) / period_s)
+    table = ReferenceTable(traj, period_s, n_ticks, youbot.n)
+    joins = [round(seg.t1 / period_s) for seg in traj.segments]
+    ticks = sorted({0, 1, n_ticks - 1, *joins, *(j + 1 for j in joins if j + 1 < n_ticks),
+                    *np.random.default_rng(3).integers(0, n_ticks, 40).tolist()})
+    for k in ticks:
+        s = traj.sample(k * period_s)
+        owner = next((i for i, seg in enumerate(traj.segments) if k * period_s <= seg.t1), len(joins) - 1)
+        assert table.stage[k] == s.stage == owner  # a stage owns t0 < t <= t1
+        np.testing.assert_allclose(table.q_d[k], s.q_d, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(table.eta_d[k], s.eta_d, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(table.eta_dot_d[k], s.eta_dot_d, rtol=0, atol=1e-7)
+    assert not table.eta_d[-1].any() and not table.eta_dot_d[-1].any()  # past the end: held

@@ -13,6 +13,7 @@ from mmr_model import (
     ee_positions,
     forward_kinematics,
     inverse_kinematics,
+    inverse_kinematics_many,
 )
 
 PHI_KNOWN = np.array([math.pi / 2, -0.222635, 1.63105, 0.162383, 0.0])
@@ -156,3 +157,30 @@ def test_wheel_split_round_trip_is_exact():
         w = split_wheel_torques(tau_d, tau_i)
         assert w[0] == w[2] == -tau_i / 2 and w[1] == w[3] == tau_d / 2  # eq. 47, Fig. 11's signs
         assert combine_wheel_torques(w) == (tau_d, tau_i)
+
+
+@pytest.mark.parametrize("elbow", [1, -1])
+def test_ik_of_many_rows_equals_ik_row_by_row(any_model, elbow):
+    """The batch solve (a whole trajectory's references at once) against the scalar IK, both branches."""
+    rng = np.random.default_rng(12)
+    kin = any_model.kin
+    q = rng.uniform(-3.0, 3.0, (300, any_model.n))
+    q[:, 3 + kin.pitch_joints[1]] = elbow * rng.uniform(0.05, 2.5, 300)
+    X = np.array([ee_pose(kin, row) for row in q])
+    many = inverse_kinematics_many(kin, X, q[:, :2], q[:, 2], phi_roll=0.3, elbow=elbow)
+    one = np.array([inverse_kinematics(kin, x, row[:2], row[2], phi_roll=0.3, elbow=elbow)
+                    for x, row in zip(X, q, strict=True)])
+    np.testing.assert_allclose(many, one, rtol=0, atol=1e-12)
+    back = np.array([ee_pose(kin, np.r_[row[:3], p]) for row, p in zip(q, many, strict=True)])
+    np.testing.assert_allclose(back, X, atol=1e-9)
+
+
+def test_ik_of_many_rows_refuses_the_first_bad_row_as_the_scalar_ik_does(youbot):
+    good = ee_pose(youbot.kin, np.r_[0.0, 0.0, 0.0, PHI_KNOWN])
+    far = np.array([2.0, 0.0, 0.46, math.pi / 2, 0.0])
+    off = np.array([0.4, 0.2, 0.46, math.pi / 2, 0.0])
+    zeros = np.zeros((3, 2))
+    with pytest.raises(OutOfReachError, match="reaches"):
+        inverse_kinematics_many(youbot.kin, np.array([good, far, off]), zeros, np.zeros(3))
+    with pytest.raises(OutOfReachError, match="off the arm's plane"):
+        inverse_kinematics_many(youbot.kin, np.array([good, off, far]), zeros, np.zeros(3))
