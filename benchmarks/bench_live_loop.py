@@ -3,6 +3,7 @@ no live view, and with `--live` and a Foxglove WebSocket client subscribed to ev
 invocation (runs alternate, so a drift of the shared machine hits both).
 
 Run: .venv/bin/python benchmarks/bench_live_loop.py [--seconds 30] [--rounds 2] [--baseline-tree DIR]
+     [--diagnose] [--repeat-baseline]
 
 Each run is a fresh interpreter (the server) with its two emulator processes, and with `--live` the
 trace worker and the viewer (its own process). Per run: the round trip's p50/p99/p99.9, the rates
@@ -155,8 +156,10 @@ class _Marks:
         pass
 
 
-def _viewer(port: int, stop, out_q) -> None:
+def _viewer(port: int, stop, out_q, nice: int) -> None:
     """The viewer, in its own process (in the server's it would compete for the interpreter lock)."""
+    if nice:
+        os.nice(nice)
     counts: dict = {}
 
     def count(topic: str, log_time: int, payload: bytes) -> None:
@@ -166,7 +169,9 @@ def _viewer(port: int, stop, out_q) -> None:
     out_q.put(counts)
 
 
-def _run(seconds: float, live: bool, trace: bool = False) -> tuple[dict, dict, tuple, dict | None, str | None]:
+def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | None = 0,
+         ) -> tuple[dict, dict, tuple, dict | None, str | None]:
+    """`viewer_nice`: the viewer process's nice value; None: live view published, no viewer."""
     data = tomllib.loads((ROOT / "scenarios" / "sync_box.toml").read_text())
     data["duration_s"] = seconds
     data["criteria"] = [{"metric": "completed"}]
@@ -177,7 +182,8 @@ def _run(seconds: float, live: bool, trace: bool = False) -> tuple[dict, dict, t
         p = Path(tmp) / "sync_box_rt.toml"
         p.write_text(tomli_w.dumps(data))
         port = free_port()
-        viewer = ctx.Process(target=_viewer, args=(port, stop, out_q), daemon=True) if live else None
+        viewer = (ctx.Process(target=_viewer, args=(port, stop, out_q, viewer_nice), daemon=True)
+                  if live and viewer_nice is not None else None)
         if viewer is not None:
             viewer.start()
         marks = _Marks()
@@ -199,23 +205,23 @@ def _run(seconds: float, live: bool, trace: bool = False) -> tuple[dict, dict, t
             s.get("stop", {}).get("code") if isinstance(s.get("stop"), dict) else s.get("stop"))
 
 
-def _child(seconds: float, live: bool, trace: bool) -> None:
+def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None) -> None:
     """One run in this process (the server), its numbers as one JSON line for the parent."""
     import mmr_server
 
-    d, counts, (span_s, by_role, worker_sched), trace, stop = _run(seconds, live, trace)
+    d, counts, (span_s, by_role, worker_sched), trace, stop = _run(seconds, live, trace, viewer_nice)
     print("RESULT " + json.dumps({"deadlines": d, "stop": stop, "counts": counts, "span_s": span_s, "cpu_s": by_role,
                                   "worker_sched": worker_sched, "trace": trace,
                                   "code": str(Path(mmr_server.__file__).parents[1])}, default=str), flush=True)
 
 
-def _spawn(seconds: float, live: bool, tree: str | None, trace: bool) -> dict | None:
+def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: str = "0") -> dict | None:
     """A run in a fresh interpreter; `tree`: put that source tree first on the path (a baseline)."""
     env = dict(os.environ)
     if tree:
         env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
     cmd = [sys.executable, __file__, "--one", "live" if live else "bare", "--seconds", str(seconds),
-           *(["--trace"] if trace else [])]
+           "--viewer-nice", viewer, *(["--trace"] if trace else [])]
     # cwd too: `python -m mmr_server.trace_worker` puts the working directory first on its path.
     p = subprocess.run(cmd, env=env, cwd=tree or ROOT, capture_output=True, text=True, timeout=seconds * 3 + 240)
     for line in p.stdout.splitlines():
@@ -234,29 +240,39 @@ def main() -> None:
                     "of the commit before a change), alternating with the others")
     ap.add_argument("--trace", action="store_true", help="every run also records an MCAP trace (the baseline "
                     "is then the trace alone; the trace worker runs in both)")
+    ap.add_argument("--diagnose", action="store_true", help="also `--live` with no viewer connected, and with "
+                    "the viewer at nice 19: which of the worker and the viewer moves the loop")
+    ap.add_argument("--repeat-baseline", action="store_true", help="also a second run without a live view per "
+                    "round: its ratio to the first is the noise floor of the comparison")
     ap.add_argument("--one", choices=("bare", "live"), help=argparse.SUPPRESS)
+    ap.add_argument("--viewer-nice", default="0", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        _child(args.seconds, args.one == "live", args.trace)
+        viewer_nice = None if args.viewer_nice == "none" else int(args.viewer_nice)
+        _child(args.seconds, args.one == "live", args.trace, viewer_nice)
         return
-    variants = [("no live view", False, None), ("live + viewer", True, None)]
+    variants = [("no live view", False, None, "0"), ("live + viewer", True, None, "0")]
     if args.baseline_tree:
-        variants.append(("live + viewer, baseline tree", True, str(Path(args.baseline_tree).resolve())))
+        variants.append(("live + viewer, baseline tree", True, str(Path(args.baseline_tree).resolve()), "0"))
+    if args.repeat_baseline:
+        variants.append(("no live view, again", False, None, "0"))
+    if args.diagnose:
+        variants += [("live, no viewer", True, None, "none"), ("live + viewer at nice 19", True, None, "19")]
     print(f"sync_box real time{', every run traced' if args.trace else ''}, {args.seconds:g} s per run, "
           f"{args.rounds} rounds, variants alternating; "
           f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
-    rows: dict[str, list[dict]] = {name: [] for name, _, _ in variants}
-    for _ in range(args.rounds):
-        for name, live, tree in variants:
-            r = _spawn(args.seconds, live, tree, args.trace)
+    rows: dict[str, list[dict]] = {name: [] for name, *_ in variants}
+    for round_i in range(args.rounds):
+        for name, live, tree, viewer in variants:
+            r = _spawn(args.seconds, live, tree, args.trace, viewer)
             if r is None:
                 print(f"{name}: run failed", flush=True)
                 continue
             d = r["deadlines"]
             rtt = d["round_trip_state_to_command"]
-            rows[name].append(rtt)
+            rows[name].append((round_i, rtt))
             extra = ""
-            if live:
+            if live and r["counts"]:
                 rates = {t: round(n / args.seconds, 1) for t, n in sorted(r["counts"].items())}
                 extra = f"; viewer received per s: {rates}"
             print(f"{name} [{r['code']}]: rtt p50 {rtt['p50_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, p99.9 "
@@ -275,13 +291,16 @@ def main() -> None:
     if not base:
         print("no successful run without a live view: no ratio")
         return
-    a = statistics.median(x["p99_us"] for x in base)
-    for name, _, _ in variants[1:]:
+    a = statistics.median(x["p99_us"] for _, x in base)
+    for name, *_ in variants[1:]:
         if rows[name]:
-            b = statistics.median(x["p99_us"] for x in rows[name])
+            b = statistics.median(x["p99_us"] for _, x in rows[name])
+            # the same round's runs are neighbours in time: their ratio cancels the machine's drift
+            mine = dict(rows[name])
+            paired = [mine[i]["p99_us"] / x["p99_us"] - 1 for i, x in base if i in mine]
             print(f"median p99 no live view / {name}: {a:.0f} / {b:.0f} us ({(b / a - 1) * 100:+.1f} %, "
-                  f"target <= +10 %; {len(base)} and {len(rows[name])} runs)")
-
+                  f"target <= +10 %; {len(base)} and {len(rows[name])} runs); per round "
+                  f"{', '.join(f'{p * 100:+.0f} %' for p in paired)}, median {statistics.median(paired) * 100:+.1f} %")
 
 if __name__ == "__main__":
     main()

@@ -237,6 +237,10 @@ class Run:
         self.ticks_done = 0
         self.next_tick = 0
         self.recorder = None
+        # What the recorder takes (see trace_opened): a live view alone takes no frames and a tick
+        # per 1/rate, and saying so here keeps the refused work off the tick.
+        self.record_frames = False
+        self.tick_due: Callable[[int], bool] | None = None
         self.flags_logged = [0] * len(sessions)
         self.state_bound = [r.state_bound.tolist() for r in self.plan.robots]  # per State: see _implausible
         n = len(sessions)
@@ -486,6 +490,9 @@ class ServerCore:
         """The recorder `OpenTrace` asked for (None if it could not be opened)."""
         if run.state is RunState.STARTING:
             run.recorder = recorder
+            if recorder is not None:
+                run.record_frames = getattr(recorder, "wants_frames", True)
+                run.tick_due = getattr(recorder, "tick_due", None)
             self._start(run, now_ns)
         elif recorder is not None:  # stopped while the trace was opening: nothing to record
             recorder.close(None, 0)
@@ -738,7 +745,7 @@ class ServerCore:
                   f"{len(run.sessions)} robots, {run.n_ticks} ticks of {run.period_ns / 1e6:.1f} ms)")
         self._out.append(RunStarted(run))
         for i, s in enumerate(run.sessions):
-            if run.recorder is not None:
+            if run.record_frames:
                 for direction, t_ns, frame in s.pre_run_frames:
                     run.recorder.frame(s.robot_id, direction, t_ns + self.wall_offset_ns, frame)
             s.pre_run_frames.clear()
@@ -839,8 +846,11 @@ class ServerCore:
         if end > trigger_ns + run.period_ns:
             tm.late_ticks += 1
         run.ticks_done += 1
-        if run.recorder is not None:
-            run.recorder.tick(k, now_ns + self.wall_offset_ns, tm.row(k))
+        rec = run.recorder
+        if rec is not None:
+            t_wall_ns = now_ns + self.wall_offset_ns
+            if run.tick_due is None or run.tick_due(t_wall_ns):
+                rec.tick(k, t_wall_ns, tm.row(k))
 
     def _finish(self, run: Run, now_ns: int) -> None:
         """The scenario ran to t_f: Stop(SCENARIO_COMPLETE) to every robot."""
@@ -984,7 +994,8 @@ class ServerCore:
     def _record(self, s: _Session, direction: str, frame: bytes, now_ns: int) -> None:
         run = s.run
         if run is not None and run.recorder is not None:
-            run.recorder.frame(s.robot_id or s.peer, direction, now_ns + self.wall_offset_ns, frame)
+            if run.record_frames:
+                run.recorder.frame(s.robot_id or s.peer, direction, now_ns + self.wall_offset_ns, frame)
         elif len(s.pre_run_frames) < _PRE_RUN_FRAMES:
             s.pre_run_frames.append((direction, now_ns, frame))
 

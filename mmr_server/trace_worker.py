@@ -157,8 +157,13 @@ class TraceWorker:
         self._backlog: deque[bytes] = deque()
         self._backlog_bytes = 0
         self.dropped = {"frame": 0, "tick": 0, "event": 0}
+        self.sent = {"frame": 0, "tick": 0, "event": 0}
         self._gate = tick_gate
-        self.not_sent = {"frame": 0, "tick": 0}  # by design (a live view only), not lost
+        # The core asks these before it builds a record (ServerCore.trace_opened): with a live view
+        # alone it hands over no frames and only the ticks the gate lets through.
+        self.wants_frames = tick_gate is None
+        self.tick_due = self._tick_due if tick_gate is not None else None
+        self.not_sent = {"tick": 0}  # by design (a live view only), not lost
         self._closed = False
         self._broken = False
         try:
@@ -234,24 +239,27 @@ class TraceWorker:
             if must or self._backlog_bytes + len(record) <= self._BACKLOG_BYTES:
                 self._backlog.append(record)
                 self._backlog_bytes += len(record)
+                self.sent[counter] += 1
             else:
                 self.dropped[counter] += 1
             return
-        self._write_all(record)
+        if self._write_all(record):
+            self.sent[counter] += 1
 
     # the recorder interface (loop thread, non-blocking in real time)
 
     def frame(self, robot_id: str, direction: str, capture_ns: int, data: bytes) -> None:
-        if self._gate is not None:  # no file to hold them; the live view shows no frames
-            self.not_sent["frame"] += 1
-            return
         rid = robot_id.encode()
         self._send(b"F", _FRAME.pack(direction == "tx", capture_ns, len(rid)) + rid + data, "frame")
 
+    def _tick_due(self, t_ns: int) -> bool:
+        if self._gate.due(t_ns):
+            return True
+        self.not_sent["tick"] += 1
+        return False
+
     def tick(self, k: int, t_ns: int, timing: tuple[float, ...]) -> None:
-        if self._gate is not None and not self._gate.due(t_ns):
-            self.not_sent["tick"] += 1
-            return
+        """Send a tick record (the caller asked `tick_due` first, when it is not None)."""
         self._send(b"T", _TICK.pack(k, t_ns) + struct.pack(f">{len(timing)}d", *timing), "tick")
 
     def event(self, log_time_ns: int, level, robot_id: str | None, code: str, text: str) -> None:
@@ -296,6 +304,7 @@ class TraceWorker:
         except (ValueError, IndexError):
             stats = {"error": f"the trace worker exited with status {self._proc.returncode}"}
         stats["dropped_before_worker"] = dict(self.dropped)
+        stats["sent_to_worker"] = dict(self.sent)
         if self._gate is not None:
             stats["not_sent_live_only"] = dict(self.not_sent)
         stats["dropped_total"] = stats.get("dropped_total", 0) + sum(self.dropped.values())

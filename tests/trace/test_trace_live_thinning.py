@@ -68,11 +68,14 @@ def _records(r: int) -> list[tuple[bytes, bytes]]:
 
 
 def _feed(handle: TraceWorker, n_ticks: int) -> None:
+    """What ServerCore does with a recorder: frames if it wants them, a tick if it is due."""
     for k in range(n_ticks):
         t_ns = 5_000_000_000 + k * TICK_NS
-        handle.frame("A", "rx", t_ns, b"\x00\x00\x00\x01s")
-        handle.frame("A", "tx", t_ns + 1000, b"\x00\x00\x00\x01c")
-        handle.tick(k, t_ns + 2000, (0.0028, 0.002, 1e-5, 1e-5, 1e-4, 1e-5))
+        if handle.wants_frames:
+            handle.frame("A", "rx", t_ns, b"\x00\x00\x00\x01s")
+            handle.frame("A", "tx", t_ns + 1000, b"\x00\x00\x00\x01c")
+        if handle.tick_due is None or handle.tick_due(t_ns + 2000):
+            handle.tick(k, t_ns + 2000, (0.0028, 0.002, 1e-5, 1e-5, 1e-4, 1e-5))
     handle.event(5_000_000_000, "info", "A", "X", "an event")
     handle._proc.stdin.close()
 
@@ -85,7 +88,7 @@ def test_a_live_only_handle_sends_no_frames_and_one_tick_per_viewer_frame():
     assert b"F" not in kinds and kinds.count(b"E") == 1  # events are never thinned
     ks = [_TICK.unpack_from(body)[0] for kind, body in recs if kind == b"T"]
     assert ks == list(range(0, 360, 6))
-    assert handle.not_sent == {"frame": 720, "tick": 300}
+    assert not handle.wants_frames and handle.not_sent == {"tick": 300}
     assert handle.dropped == {"frame": 0, "tick": 0, "event": 0}
 
 

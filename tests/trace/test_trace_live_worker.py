@@ -53,10 +53,12 @@ def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_fram
     sess = s["robots_sessions"]["youbot"]
     ticks = s["ticks"]
     assert ticks == 358
-    # Every wire frame stayed in the server: rx Hello, Auth, every State, Bye; tx Challenge, Welcome,
-    # Start, every Command, Stop, Bye (as the traced run of tests/e2e records them).
-    assert tr["not_sent_live_only"]["frame"] == sess["states"] + 3 + sess["commands"] + 5
+    # No wire frame reached the worker (the core hands a live-only recorder none), and no tick was lost:
+    # each was either sent or held back by the gate.
+    assert tr["sent_to_worker"]["frame"] == 0 and set(tr["not_sent_live_only"]) == {"tick"}, tr
+    assert sess["states"] >= ticks and sess["commands"] == ticks
     sent = ticks - tr["not_sent_live_only"]["tick"]
+    assert tr["sent_to_worker"]["tick"] == sent
     assert 1 <= sent < ticks  # the first tick, then one per 1/60 s of the loop's clock
     assert tr["ticks_backfilled"] == 0 and tr["ticks_recorded"] <= sent
     ctrl = got.get(S.robot_topic("youbot", "control"), [])
