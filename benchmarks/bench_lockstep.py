@@ -14,6 +14,10 @@ connections; per tick the parent writes a Command-sized frame (173 B) on each, t
 each with a State-sized frame (163 B), and the next tick starts when all N answers are in. No
 decoding, no control step, no plant: what is left of a lockstep tick when the work is free.
 
+In process (--only sim): the closed loop in one process, plan included, no protocol and no sockets
+(mmr_server.sim.simulate, which the tests run and the socket path is tested equal to bit for bit),
+and a sweep draw's loop (`mmr-server sweep`: the emulator's sans-IO cores fed Command objects).
+
 In memory (--only memory): the real adapter, server core and emulator sessions in this one process,
 their transports replaced by a queue of bytes: no sockets, no event loop wake-ups, no second
 process. Its CPU per tick is the Python (and compiled) work of a lockstep tick alone; the end-to-end
@@ -25,7 +29,7 @@ install's finder (`sys.meta_path[:] = [f for f in sys.meta_path if "__editable__
 type(f).__module__]`), which otherwise takes precedence over PYTHONPATH; the emulator subprocesses
 inherit it.
 
-Run: .venv/bin/python benchmarks/bench_lockstep.py [--only sync|circle|bare|memory] [--duration-s S]
+Run: .venv/bin/python benchmarks/bench_lockstep.py [--only sync|circle|bare|memory|sim] [--duration-s S]
 """
 
 from __future__ import annotations
@@ -304,9 +308,34 @@ def _memory(path: Path, label: str) -> None:
           f"(summary {summary_cpu:.2f} s apart); {_load()}", flush=True)
 
 
+# ----------------------------------------------------------------------------- the in-process loop
+
+
+def _in_process(path: Path, label: str) -> None:
+    """The lockstep loop of a study (mmr-server sweep, the tests): plan, closed loop, summary figures
+    in this process (mmr_server.sim.simulate), the same numbers as over the sockets, no protocol."""
+    from mmr_server.plan import build_plan
+    from mmr_server.sim import simulate
+    from mmr_server.sweep import run_lockstep_local
+
+    scenario = load_scenario(path)
+    t0 = time.perf_counter()
+    plan = build_plan(scenario)
+    t1 = time.perf_counter()
+    simulate(plan)
+    t2 = time.perf_counter()
+    run_lockstep_local(scenario, build_plan(scenario))
+    t3 = time.perf_counter()
+    sim_s = scenario.duration_s
+    print(f"{label} in process (mmr_server.sim.simulate): {t2 - t0:6.2f} s wall ({sim_s / (t2 - t0):5.1f}x real "
+          f"time) = plan {t1 - t0:5.2f} s + loop {t2 - t1:5.2f} s ({1e6 * (t2 - t1) / plan.n_ticks:4.0f} us/tick); "
+          f"a sweep's draw (emulator cores in process, plan included, run_lockstep_local) {t3 - t2:6.2f} s "
+          f"({sim_s / (t3 - t2):5.1f}x); {_load()}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", choices=["sync", "circle", "bare", "memory"])
+    ap.add_argument("--only", choices=["sync", "circle", "bare", "memory", "sim"])
     ap.add_argument("--duration-s", type=float, default=None, help="shorten the scenarios (default: as written)")
     ap.add_argument("--bare-ticks", type=int, default=5000, help="ticks of the bare exchange (default 5000)")
     ap.add_argument("--pair-variants", action="store_true",
@@ -317,6 +346,10 @@ def main() -> None:
         _bare(2, args.bare_ticks)
         _bare(1, args.bare_ticks)
     with tempfile.TemporaryDirectory() as tmp:
+        if args.only in (None, "sim"):
+            for name in ("sync_box", "tracking_circle"):
+                path = _shortened(ROOT / "scenarios" / f"{name}.toml", args.duration_s, Path(tmp))
+                _in_process(path, f"{name} {load_scenario(path).duration_s:g} s")
         if args.only in (None, "memory"):
             for name in ("sync_box", "tracking_circle"):
                 path = _shortened(ROOT / "scenarios" / f"{name}.toml", args.duration_s or 10.0, Path(tmp))

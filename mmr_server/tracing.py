@@ -24,6 +24,7 @@ import numpy as np
 from mmr_model import forward_kinematics, q_dot
 from mmr_trace import TraceWriter
 from mmr_trace import schemas as S
+from mmr_trace.scene import quaternion_of
 from mmr_trace.writer import round_significant, stamp
 
 from .group import RunLog, fill_derived
@@ -48,27 +49,6 @@ def coordinate_names(arm_joint_names: list[str]) -> tuple[list[str], list[str], 
 
 def _quat_yaw(theta: float) -> dict[str, float]:
     return {"x": 0.0, "y": 0.0, "z": round(math.sin(theta / 2), 9), "w": round(math.cos(theta / 2), 9)}
-
-
-def _quat(R: np.ndarray) -> dict[str, float]:
-    """Unit quaternion of a rotation matrix (Shepperd's method: divide by the largest term)."""
-    m00, m01, m02 = R[0]
-    m10, m11, m12 = R[1]
-    m20, m21, m22 = R[2]
-    tr = m00 + m11 + m22
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    return {"x": round(x, 9), "y": round(y, 9), "z": round(z, 9), "w": round(w, 9)}
 
 
 def _transform(ts: dict[str, int], child: str, xyz, rot: dict[str, float]) -> dict[str, Any]:
@@ -368,8 +348,8 @@ class RunRecorder:
             transforms += [
                 _transform(ts, f"{rb.id}/base", (q[0], q[1], 0.0), _quat_yaw(q[2])),
                 _transform(ts, f"{rb.id}/base_desired", (q_d[0], q_d[1], 0.0), _quat_yaw(q_d[2])),
-                _transform(ts, f"{rb.id}/ee", pos, _quat(rot)),
-                _transform(ts, f"{rb.id}/ee_desired", pos_d, _quat(rot_d)),
+                _transform(ts, f"{rb.id}/ee", pos, quaternion_of(rot)),
+                _transform(ts, f"{rb.id}/ee_desired", pos_d, quaternion_of(rot_d)),
             ]
         w.emit_json(S.TF_TOPIC, t_ns, {"transforms": transforms}, sequence=j)
         self.emitted += 1

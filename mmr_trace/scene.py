@@ -34,7 +34,7 @@ from mmr_model.urdf import BASE_LINK, urdf_xml
 
 from . import schemas as S
 
-__all__ = ["BOX_SIDE_M", "BoxSpec", "ENTITIES_TOPIC", "SCENE_TF_TOPIC", "Scene", "box_from_scenario"]
+__all__ = ["BOX_SIDE_M", "BoxSpec", "ENTITIES_TOPIC", "SCENE_TF_TOPIC", "Scene", "box_from_scenario", "quaternion_of"]
 
 SCENE_TF_TOPIC = "/scene/tf"
 ENTITIES_TOPIC = "/scene/entities"
@@ -115,22 +115,23 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def _quat_of(R: np.ndarray) -> dict[str, float]:
-    """Unit quaternion of a rotation matrix (Shepperd's method)."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+def quaternion_of(R) -> dict[str, float]:
+    """Unit quaternion of a rotation matrix (Shepperd's method: divide by the largest term), as the
+    trace's and Foxglove's {x, y, z, w}. `R` is 3 x 3: an array or nested lists."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist() if hasattr(R, "tolist") else R
+    tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
     return {"x": round(x, 9), "y": round(y, 9), "z": round(z, 9), "w": round(w, 9)}
 
 
@@ -194,7 +195,7 @@ class _RobotScene:
                 prims.append(
                     {
                         "kind": kind,
-                        "pose": {"position": _vec(xyz), "orientation": _quat_of(_rpy_matrix(*rpy))},
+                        "pose": {"position": _vec(xyz), "orientation": quaternion_of(_rpy_matrix(*rpy))},
                         "size": _vec(size),
                         "color": dict(zip("rgba", rgba, strict=True)),
                     }
@@ -208,10 +209,11 @@ class _RobotScene:
         qp[4:] = q[3 : 3 + self.n_m]
         pin.framesForwardKinematics(self.model, self.data, qp)
         oM = self.data.oMf
-        out = [_transform(ts, "world", self.base, (q[0], q[1], 0.0), _quat_of(oM[self.frame_ids[self.base]].rotation))]
+        base_rot = quaternion_of(oM[self.frame_ids[self.base]].rotation)
+        out = [_transform(ts, "world", self.base, (q[0], q[1], 0.0), base_rot)]
         for parent, child in self.edges:
             rel = oM[self.frame_ids[parent]].actInv(oM[self.frame_ids[child]])
-            out.append(_transform(ts, parent, child, rel.translation, _quat_of(rel.rotation)))
+            out.append(_transform(ts, parent, child, rel.translation, quaternion_of(rel.rotation)))
         return out
 
     def entities(self, ts) -> list[dict[str, Any]]:

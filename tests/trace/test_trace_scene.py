@@ -117,3 +117,23 @@ def test_mmr_trace_scene_writes_every_tick_of_the_box_run(box_trace, tmp_path, y
             np.testing.assert_allclose(M[:3, 3], forward_kinematics(kin, np.array(row["q"]))[0], atol=1e-8)
         box = _world(tfs[k]["transforms"], "box")  # 2 s of the run: still approaching, the box rests
         np.testing.assert_allclose(box[:3, 3], (4.5, 2.0, 0.46), atol=1e-12)
+
+
+def test_quaternion_of_equals_pinocchios_on_every_branch_of_shepperds_method():
+    """The one quaternion of the trace's /tf and the scene's /scene/tf, against Pinocchio's (up to
+    sign, q and -q being one rotation), on random rotations and on the half turns that take each of
+    Shepperd's branches (trace <= 0, then the largest diagonal term x, y or z)."""
+    import pinocchio as pin
+
+    from mmr_trace.scene import quaternion_of
+
+    rng = np.random.default_rng(5)
+    mats = [pin.exp3(rng.normal(size=3) * rng.uniform(0, math.pi)) for _ in range(200)]
+    mats += [pin.exp3(np.array(axis, float) * 0.999 * math.pi) for axis in np.eye(3)]
+    mats += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    for R in mats:
+        got = quaternion_of(R)
+        ours = np.array([got[k] for k in "xyzw"])
+        ref = pin.Quaternion(np.asarray(R)).coeffs()  # x, y, z, w
+        assert min(np.abs(ours - ref).max(), np.abs(ours + ref).max()) < 1e-8
+        assert quaternion_of(np.asarray(R).tolist()) == got
