@@ -1,6 +1,7 @@
 """Issue 11's groups of N robots in real time: the formation ring cut to N robots, beside a bare thread.
 
-Run: .venv/bin/python benchmarks/bench_formation.py [--robots 1,2,4,8,16] [--seconds 15] [--json]
+Run: .venv/bin/python benchmarks/bench_formation.py [--robots 1,2,4,8,16] [--seconds 15]
+     [--one-emulator-process] [--json]
 
 For each N, scenarios/formation_ring.toml is cut to its first N robots (R00 on the circle, R01..
 R(N-1) each following and coupled to the one before, eq. 44; the ring's closing edge R(15) -> R00
@@ -71,7 +72,7 @@ def _loop_factory():
     return uvloop.new_event_loop
 
 
-def _run_ring(n: int, seconds: float, stale_periods: int) -> dict:
+def _run_ring(n: int, seconds: float, stale_periods: int, one_process: bool) -> dict:
     from mmr_server.runner import emulator_settings, run_scenario
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -79,7 +80,8 @@ def _run_ring(n: int, seconds: float, stale_periods: int) -> dict:
         path.write_text(tomli_w.dumps(cut_ring(n, seconds)))
         settings = emulator_settings(stale_periods=stale_periods, command_timeout_periods=stale_periods)
         with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-            out = runner.run(run_scenario(path, lockstep=False, settings=settings, timeout_s=seconds * 3 + 120))
+            out = runner.run(run_scenario(path, lockstep=False, settings=settings, timeout_s=seconds * 3 + 120,
+                                          one_emulator_process=one_process))
     if out.result is None:
         return {"error": "; ".join(out.errors) or "no result"}
     return out.result.summary
@@ -91,14 +93,14 @@ def _p(d: dict | None, key: str) -> float:
     return float("nan") if v is None else float(v)
 
 
-def measure(n: int, seconds: float, stale_periods: int) -> dict:
+def measure(n: int, seconds: float, stale_periods: int, one_process: bool = False) -> dict:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     # The bare thread spans the run and its start-up (the emulators' imports, the handshakes).
     span = seconds + 6.0
     sleeper = ctx.Process(target=bare_sleeper, args=(span, q), daemon=True)
     sleeper.start()
-    summary = _run_ring(n, seconds, stale_periods)
+    summary = _run_ring(n, seconds, stale_periods, one_process)
     lateness = np.asarray(q.get(timeout=span + 120))
     sleeper.join(10.0)
     row = {
@@ -145,6 +147,9 @@ def main() -> None:
     ap.add_argument("--robots", default="1,2,4,8,16", help="comma-separated group sizes (default 1,2,4,8,16)")
     ap.add_argument("--seconds", type=float, default=15.0, help="simulated (= real) seconds per run (default 15)")
     ap.add_argument("--stale-periods", type=int, default=10, help="as mmr-server run's default (a real robot: 3)")
+    ap.add_argument("--one-emulator-process", action="store_true",
+                    help="host the N robots in one emulator process (default: one per robot, as N robots would "
+                         "be N machines; on this one, N processes compete with the server for 2 cores)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     sizes = [int(x) for x in args.robots.split(",")]
@@ -152,7 +157,7 @@ def main() -> None:
           flush=True)
     rows = []
     for n in sizes:
-        row = measure(n, args.seconds, args.stale_periods)
+        row = measure(n, args.seconds, args.stale_periods, args.one_emulator_process)
         rows.append(row)
         print("  " + _fmt(row), flush=True)
     ok = [r["robots"] for r in rows if r.get("completed") and r.get("late_ticks") == 0]
