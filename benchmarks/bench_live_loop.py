@@ -1,6 +1,7 @@
 """Issue 15's loop cost of a live viewer: the real-time sync scenario's state->command round trip with
 no live view, and with `--live` and a Foxglove WebSocket client subscribed to every channel, in one
-invocation (runs alternate, so a drift of the shared machine hits both).
+invocation (runs alternate, so a drift of the shared machine hits both; each round starts with the
+next variant, so no variant always runs first).
 
 Run: .venv/bin/python benchmarks/bench_live_loop.py [--seconds 30] [--rounds 2] [--baseline-tree DIR]
      [--diagnose] [--repeat-baseline]
@@ -263,7 +264,10 @@ def main() -> None:
           f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
     rows: dict[str, list[dict]] = {name: [] for name, *_ in variants}
     for round_i in range(args.rounds):
-        for name, live, tree, viewer in variants:
+        # Each round starts with another variant (a rotation): the first run of a round measured
+        # slower more often than not, and a fixed order would charge that to one variant.
+        order = variants[round_i % len(variants):] + variants[:round_i % len(variants)]
+        for name, live, tree, viewer in order:
             r = _spawn(args.seconds, live, tree, args.trace, viewer)
             if r is None:
                 print(f"{name}: run failed", flush=True)
