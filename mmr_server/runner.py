@@ -15,6 +15,7 @@ a garbled file) the summary's `true_state` says why, and the true_* criteria sta
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import os
@@ -163,6 +164,33 @@ def truth_path(truth_dir: Path, ids: list[str]) -> Path:
     return truth_dir / f"truth-{ids[0]}.npz"
 
 
+@contextlib.contextmanager
+def shared_cpu(enabled: bool = True):
+    """This thread (the server's loop) and every process it starts meanwhile on one CPU, the last one
+    it may use; its own CPUs back afterwards. For lockstep, where the server and the robots take
+    turns and never run at once: on this 2-core VM a lockstep exchange of two frames costs 78-113 us
+    across two CPUs (wake-ups of the other CPU) and 10-16 us on one (`bench_lockstep.py --only
+    bare`, under `taskset -c 0`), so the circle runs 2x faster. A no-op when disabled, with one CPU,
+    or where affinity cannot be set. The trace worker spreads itself again (trace_worker.main).
+    """
+    try:
+        allowed = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        allowed = set()
+    if not enabled or len(allowed) < 2:
+        yield
+        return
+    try:
+        os.sched_setaffinity(0, {max(allowed)})
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, allowed)
+
+
 async def spawn_emulators(
     robot_ids: list[str], base: list[str], mode_args: list[str], *, one_process: bool,
     truth_dir: Path | None = None,
@@ -230,8 +258,12 @@ async def run_scenario(
     one_emulator_process: bool | None = None,
     client: str = "python",
     truth: bool = True,
+    share_cpu: bool | None = None,
 ) -> RunOutcome:
     """Run one scenario against spawned emulator process(es) over real sockets on loopback.
+
+    `share_cpu` (default: in lockstep): the server's thread and the robots' processes on one CPU for
+    the run (`shared_cpu`); the server's thread gets its CPUs back at the end.
 
     `one_emulator_process`: host every robot in one emulator process (default in lockstep) or one
     process per robot (default in real time); see `spawn_emulators`. `truth`: ask the emulator for
@@ -270,7 +302,7 @@ async def run_scenario(
     host, port = await server.start(host="127.0.0.1", port=0)
     errors: list[str] = []
     result: RunResult | None = None
-    with tmp_dir:
+    with tmp_dir, shared_cpu(lockstep if share_cpu is None else share_cpu):
         cfg_path = Path(tmp) / "emulator.toml"
         cfg_path.write_text(tomli_w.dumps(_toml_safe(emulator_config(scenario))))
         base = [*(emulator_cmd or emulator_command()), "--connect", f"{host}:{port}", "--secret-file",

@@ -344,9 +344,9 @@ def _lower_priority() -> None:
 
 def _idle_priority() -> None:
     """A live view alone (no trace file to keep whole): nice 19, the lowest normal priority (a
-    weight of 15 against the loop's 1024). SCHED_IDLE was tried: on the loaded machine of the
-    measurement its two live runs safe-stopped (COMMAND_LAG), as did one run without a live view,
-    so it was not to blame, but nothing showed it better either; nice 19 is the plainer policy.
+    weight of 15 against the loop's 1024). SCHED_IDLE was tried twice: on a loaded machine its live
+    runs safe-stopped (COMMAND_LAG, as did one without a live view), and on a quiet one its median
+    round-trip p99 over 5 rounds was 674 us against nice 19's 626 (bench_live_loop.py --baseline-tree).
     Its cost when the machine is saturated: the view lags."""
     for tid in _threads():
         try:
@@ -355,8 +355,20 @@ def _idle_priority() -> None:
             pass
 
 
+def _spread_cpus() -> None:
+    """Every CPU again: a lockstep run starts the worker from a server on one CPU (runner.shared_cpu),
+    whose turn-taking with the robots the worker must not join. CPUs a cpuset forbids are ignored."""
+    cpus = range(os.cpu_count() or 1)
+    for tid in _threads():
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except (AttributeError, OSError):
+            pass
+
+
 def main() -> int:
     """Worker: read the start record and then frames/ticks/events from stdin until close or EOF."""
+    _spread_cpus()
     # Below the loop before anything heavy: the imports and set-up that follow take ~1 s of CPU at the
     # run's first ticks, which at the parent's priority competed with the loop (issue 15).
     if "--live-only" in sys.argv[1:]:
