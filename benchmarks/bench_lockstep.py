@@ -30,6 +30,7 @@ type(f).__module__]`), which otherwise takes precedence over PYTHONPATH; the emu
 inherit it.
 
 Run: .venv/bin/python benchmarks/bench_lockstep.py [--only sync|circle|bare|memory|sim] [--duration-s S]
+     [--client python|cpp]
 """
 
 from __future__ import annotations
@@ -84,10 +85,10 @@ def _cpu_s(who: int) -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _run(path: Path, one: bool | None) -> tuple[float, float, float, float, int, dict]:
+def _run(path: Path, one: bool | None, client: str = "python") -> tuple[float, float, float, float, int, dict]:
     cpu0 = (_cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN))
     with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-        outcome = runner.run(run_scenario(path, lockstep=True, one_emulator_process=one))
+        outcome = runner.run(run_scenario(path, lockstep=True, one_emulator_process=one, client=client))
     server_cpu = _cpu_s(resource.RUSAGE_SELF) - cpu0[0]
     emulator_cpu = _cpu_s(resource.RUSAGE_CHILDREN) - cpu0[1]
     if outcome.result is None or outcome.emulator_returncode != 0 or outcome.errors:
@@ -338,6 +339,9 @@ def main() -> None:
     ap.add_argument("--only", choices=["sync", "circle", "bare", "memory", "sim"])
     ap.add_argument("--duration-s", type=float, default=None, help="shorten the scenarios (default: as written)")
     ap.add_argument("--bare-ticks", type=int, default=5000, help="ticks of the bare exchange (default 5000)")
+    ap.add_argument("--client", choices=("python", "cpp"), default="python",
+                    help="sync/circle: the robot side, the Python emulator (default) or the C++ robot client's "
+                         "sim backend (robot_client/build, as `mmr-server run --client cpp`)")
     ap.add_argument("--pair-variants", action="store_true",
                     help="sync: also one emulator process per robot (default: one process for the pair, as "
                          "`mmr-server run` does)")
@@ -362,7 +366,7 @@ def main() -> None:
                 variants.append(("one process per robot", False))
             rows = []
             for label, one in variants:
-                total_s, run_s, server_cpu, emulator_cpu, ticks, summary = _run(path, one)
+                total_s, run_s, server_cpu, emulator_cpu, ticks, summary = _run(path, one, args.client)
                 rows.append((label, run_s, summary))
                 print(_line(f"sync_box {sim_s:g} s, {label}", sim_s, total_s, run_s, server_cpu, emulator_cpu, ticks),
                       flush=True)
@@ -373,7 +377,7 @@ def main() -> None:
         if args.only in (None, "circle"):
             path = _shortened(ROOT / "scenarios" / "tracking_circle.toml", args.duration_s, Path(tmp))
             sim_s = load_scenario(path).duration_s
-            total_s, run_s, server_cpu, emulator_cpu, ticks, _ = _run(path, None)
+            total_s, run_s, server_cpu, emulator_cpu, ticks, _ = _run(path, None, args.client)
             print(_line(f"tracking_circle {sim_s:g} s", sim_s, total_s, run_s, server_cpu, emulator_cpu, ticks),
                   flush=True)
 
