@@ -100,8 +100,11 @@ def _run(path: Path, one: bool | None, client: str = "python") -> tuple[float, f
 
 
 def _figures(summary: dict) -> str:
-    """The summary without its timing parts, for comparing two runs."""
+    """The summary without its timing parts, for comparing two runs (and without the true state's
+    `source`, which names one truth file or several: one emulator process or one per robot)."""
     s = {k: v for k, v in summary.items() if k not in ("wall_s", "deadlines", "timing", "seconds")}
+    if isinstance(s.get("true_state"), dict):
+        s["true_state"] = {k: v for k, v in s["true_state"].items() if k != "source"}
     return json.dumps(s, sort_keys=True)
 
 
