@@ -333,13 +333,18 @@ def _threads() -> list[int]:
         return [0]
 
 
-def _lower_priority() -> None:
-    """The trace is less urgent than the control loop and the robots, but must keep up on average."""
+def _each_thread(apply) -> None:
+    """apply(tid) on every thread of this process; a thread it cannot change is left as it is."""
     for tid in _threads():
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, 10)
-        except OSError:
+            apply(tid)
+        except (AttributeError, OSError):
             pass
+
+
+def _lower_priority() -> None:
+    """The trace is less urgent than the control loop and the robots, but must keep up on average."""
+    _each_thread(lambda tid: os.setpriority(os.PRIO_PROCESS, tid, 10))
 
 
 def _idle_priority() -> None:
@@ -348,22 +353,14 @@ def _idle_priority() -> None:
     runs safe-stopped (COMMAND_LAG, as did one without a live view), and on a quiet one its median
     round-trip p99 over 5 rounds was 674 us against nice 19's 626 (bench_live_loop.py --baseline-tree).
     Its cost when the machine is saturated: the view lags."""
-    for tid in _threads():
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, 19)
-        except OSError:
-            pass
+    _each_thread(lambda tid: os.setpriority(os.PRIO_PROCESS, tid, 19))
 
 
 def _spread_cpus() -> None:
     """Every CPU again: a lockstep run starts the worker from a server on one CPU (runner.shared_cpu),
     whose turn-taking with the robots the worker must not join. CPUs a cpuset forbids are ignored."""
     cpus = range(os.cpu_count() or 1)
-    for tid in _threads():
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except (AttributeError, OSError):
-            pass
+    _each_thread(lambda tid: os.sched_setaffinity(tid, cpus))
 
 
 def main() -> int:
