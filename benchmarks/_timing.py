@@ -1,7 +1,9 @@
-"""Tiny timing helper shared by the benchmark scripts (median of repeated batches)."""
+"""Helpers shared by the benchmark scripts: the median of repeated batches, the bare sleeping thread
+real-time loops are measured against, and the /proc walk to a process's children."""
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -32,3 +34,15 @@ def bare_sleeper(seconds: float, out_q, period_ns: int = 2_800_000) -> None:
             time.sleep((deadline - now) * 1e-9)
         late.append(time.monotonic_ns() - deadline)
     out_q.put(late)
+
+
+def child_pids(pid: int) -> list[int]:
+    """The direct children of process `pid`, from /proc (every thread's list); [] once it is gone."""
+    out = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(c) for c in f.read().split()]
+    except OSError:
+        pass
+    return out

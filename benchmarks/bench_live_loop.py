@@ -40,6 +40,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from tests.trace.viewer import free_port, watch  # noqa: E402  (shared with the live view's tests)
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import child_pids  # noqa: E402
+
 _TICK_S = 1 / os.sysconf("SC_CLK_TCK")
 _POLICIES = {0: "normal", 3: "batch", 5: "idle", 1: "fifo", 2: "rr"}
 
@@ -79,25 +82,14 @@ class CpuSampler:
         self.sched[pid] = (_POLICIES.get(int(fields[38]), fields[38]), int(fields[16]))  # policy, nice
         return (int(fields[11]) + int(fields[12])) * _TICK_S  # utime, stime
 
-    @staticmethod
-    def _children(pid: int) -> list[int]:
-        out = []
-        try:
-            for tid in os.listdir(f"/proc/{pid}/task"):
-                with open(f"/proc/{pid}/task/{tid}/children") as f:
-                    out += [int(c) for c in f.read().split()]
-        except OSError:
-            pass
-        return out
-
     def _sample(self) -> None:
         me = os.getpid()
         snap = {me: self._stat(me)}
         self._roles[me] = "server"
-        todo = self._children(me)
+        todo = child_pids(me)
         while todo:
             pid = todo.pop()
-            todo += self._children(pid)
+            todo += child_pids(pid)
             cpu = self._stat(pid)
             if cpu is None:
                 continue

@@ -42,6 +42,8 @@ from mmr_server.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import child_pids  # noqa: E402
 
 
 def _server_command() -> list[str]:
@@ -78,17 +80,6 @@ def _fds(pid: int) -> int | None:
         return len(os.listdir(f"/proc/{pid}/fd"))
     except OSError:
         return None
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
 
 
 def _slope_per_h(ts_s: list[float], ys: list[float]) -> float | None:
@@ -192,7 +183,7 @@ def main() -> int:
                     g.spawned += 1
             if now >= next_sample:
                 next_sample += args.sample_s
-                kids = _children(server.pid)
+                kids = child_pids(server.pid)
                 emus = {f"{g.name}:{i}": p.pid for g in groups for i, p in enumerate(g.procs) if p.poll() is None}
                 s = {
                     "t_s": round(now - t0, 1),
