@@ -106,8 +106,7 @@ def base_reference(b: BaseDerivatives) -> tuple[np.ndarray, np.ndarray, np.ndarr
     # Sec. 5.1: theta_dot_d = 0 where v_d = 0. Starting from rest the speed grows like |a| t.
     theta = np.where(moving, theta, heading)
     v_dot = np.where(moving, v_dot, np.hypot(xdd, ydd))
-    zero = np.zeros_like(v)
-    v, theta_dot, theta_ddot = (np.where(moving, a, zero) for a in (v, theta_dot, theta_ddot))
+    v, theta_dot, theta_ddot = (np.where(moving, a, 0.0) for a in (v, theta_dot, theta_ddot))
     return np.stack([x, y, theta], -1), np.stack([v, theta_dot], -1), np.stack([v_dot, theta_ddot], -1)
 
 
@@ -310,7 +309,6 @@ class Trajectory:
         """q_d, eta_d, eta_dot_d and the stage at every time of `t` (1-D), each segment in one pass."""
         t = np.asarray(t, dtype=float)
         stage = self.stage_at(t)
-        n = None
         out = None
         for i, seg in enumerate(self.segments):
             rows = np.flatnonzero(stage == i)
