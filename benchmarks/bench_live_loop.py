@@ -5,6 +5,12 @@ next variant, so no variant always runs first).
 
 Run: .venv/bin/python benchmarks/bench_live_loop.py [--seconds 30] [--rounds 2] [--baseline-tree DIR]
      [--diagnose] [--repeat-baseline]
+     .venv/bin/python benchmarks/bench_live_loop.py --windows 3 [--seconds 60] [--rounds 3]
+
+`--windows S` measures within one run: the viewer connects for S s and leaves for S s in turn, and
+the ticks of the connected windows are compared with those of the gaps after them (seconds apart,
+so neither the run's luck nor the machine's drift tells them apart). The gaps are a live view with
+no client; the other mode compares whole runs, with a live view and without.
 
 Each run is a fresh interpreter (the server) with its two emulator processes, and with `--live` the
 trace worker and the viewer (its own process). Per run: the round trip's p50/p99/p99.9, the rates
@@ -32,6 +38,7 @@ import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import tomli_w
 
 from mmr_server.runner import emulator_settings, run_scenario
@@ -149,21 +156,81 @@ class _Marks:
         pass
 
 
-def _viewer(port: int, stop, out_q, nice: int) -> None:
-    """The viewer, in its own process (in the server's it would compete for the interpreter lock)."""
+def _viewer(port: int, stop, out_q, nice: int, windows_s: float | None = None) -> None:
+    """The viewer, in its own process (in the server's it would compete for the interpreter lock).
+    `windows_s`: connected for that long, then away for that long, in turn until the run ends; it
+    reports when it was connected (monotonic ns)."""
     if nice:
         os.nice(nice)
     counts: dict = {}
+    connected: list[tuple[int, int]] = []
 
     def count(topic: str, log_time: int, payload: bytes) -> None:
         counts[topic] = counts.get(topic, 0) + 1
 
-    watch(port, stop, count, connect_attempts=600, poll_s=0.5)
-    out_q.put(counts)
+    if windows_s is None:
+        watch(port, stop, count, connect_attempts=600, poll_s=0.5)
+    else:
+        attempts = 600  # the first connection waits for the trace worker to start its server
+        while not stop.is_set():
+            span = watch(port, stop, count, connect_attempts=attempts, poll_s=0.5, for_s=windows_s)
+            if span is None:
+                break
+            connected.append(span)
+            attempts = 20
+            stop.wait(windows_s)
+    out_q.put((counts, connected))
 
 
-def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | None = 0,
-         ) -> tuple[dict, dict, tuple, dict | None, str | None]:
+def _in_and_out(start_ns: np.ndarray, rtt_ns: np.ndarray, connected: list[tuple[int, int]], lo_ns: float,
+                hi_ns: float) -> list[tuple[list[float], list[float]]]:
+    """Per connected window, (its ticks' round trips, those of the gap after it) in us, in one run: the
+    two are seconds apart, so the machine's drift and the run's own luck (placement, start-up) hit
+    both. Only ticks between lo_ns and hi_ns (the run's 10-90 %) count, and only whole pairs."""
+    ok = np.isfinite(start_ns) & (start_ns >= lo_ns) & (start_ns <= hi_ns)
+    pairs = []
+    for i, (a, b) in enumerate(connected):
+        nxt = connected[i + 1][0] if i + 1 < len(connected) else hi_ns
+        on = rtt_ns[ok & (start_ns >= a) & (start_ns < b)]
+        off = rtt_ns[ok & (start_ns >= b) & (start_ns < nxt)]
+        on, off = on[np.isfinite(on)], off[np.isfinite(off)]
+        if on.size >= 500 and off.size >= 500:  # a whole window each (not one cut by 10 % or 90 %)
+            pairs.append((np.round(on / 1e3, 1).tolist(), np.round(off / 1e3, 1).tolist()))
+    return pairs
+
+
+def _compare(pairs: list[tuple[list[float], list[float]]], resamples: int = 1000) -> dict:
+    """Connected against away over window pairs: p50s, pooled p99s and their ratio - 1, with a 95 %
+    interval from resampling whole pairs (a bootstrap: the slow bursts that make a p99 come in
+    clusters, so the pair, not the tick, is the unit that varies). The noise floor: the gaps alone,
+    split by turns into two halves, one against the other, with its interval the same way."""
+    on = [np.asarray(a) for a, _ in pairs]
+    off = [np.asarray(b) for _, b in pairs]
+
+    def ratio(x, y, idx) -> float:
+        return float(np.percentile(np.concatenate([x[i] for i in idx]), 99)
+                     / np.percentile(np.concatenate([y[i] for i in idx]), 99) - 1)
+
+    rng = np.random.default_rng(15)  # the interval's draws, fixed so a rerun on the same data agrees
+    n = len(pairs)
+    every = np.arange(n)
+    draws = [rng.integers(0, n, n) for _ in range(resamples)]
+    out = {"pairs": n, "on_p50_us": float(np.median(np.concatenate(on))),
+           "off_p50_us": float(np.median(np.concatenate(off))),
+           "on_p99_us": float(np.percentile(np.concatenate(on), 99)),
+           "off_p99_us": float(np.percentile(np.concatenate(off), 99)),
+           "ratio": ratio(on, off, every),
+           "ci": np.percentile([ratio(on, off, d) for d in draws], [2.5, 97.5]).tolist()}
+    half = n // 2
+    if half:
+        a, b = off[0::2][:half], off[1::2][:half]
+        out["a_a"] = ratio(b, a, np.arange(half))
+        out["a_a_ci"] = np.percentile([ratio(b, a, d % half) for d in draws], [2.5, 97.5]).tolist()
+    return out
+
+
+def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | None = 0, windows_s: float | None = None,
+         ) -> tuple[dict, dict, tuple, dict | None, str | None, list]:
     """`viewer_nice`: the viewer process's nice value; None: live view published, no viewer."""
     data = tomllib.loads((ROOT / "scenarios" / "sync_box.toml").read_text())
     data["duration_s"] = seconds
@@ -175,7 +242,7 @@ def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | Non
         p = Path(tmp) / "sync_box_rt.toml"
         p.write_text(tomli_w.dumps(data))
         port = free_port()
-        viewer = (ctx.Process(target=_viewer, args=(port, stop, out_q, viewer_nice), daemon=True)
+        viewer = (ctx.Process(target=_viewer, args=(port, stop, out_q, viewer_nice, windows_s), daemon=True)
                   if live and viewer_nice is not None else None)
         if viewer is not None:
             viewer.start()
@@ -186,35 +253,42 @@ def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | Non
                                            settings=emulator_settings(stale_periods=100, command_timeout_periods=100),
                                            live=("127.0.0.1", port) if live else None, progress_stream=marks))
             stop.set()
+        connected: list = []
         if viewer is not None:
-            counts = out_q.get(timeout=30)
+            counts, connected = out_q.get(timeout=30)
             viewer.join(5)
     if out.result is None:
         raise SystemExit(f"run failed: {out.errors}")
     # A run that stopped early has no 90 % mark: up to its last one (not into the shutdown).
     t0, t1 = marks.at.get(10, 0.0), marks.at.get(90, max(marks.at.values(), default=0.0))
     s = out.result.summary
+    tm = out.result.timing
+    split = _in_and_out(tm.start, tm.round_trip, connected, t0 * 1e9, t1 * 1e9) if windows_s else []
+    if windows_s:  # what the viewer received is then per second connected
+        counts = {t: n * 1e9 / max(1, sum(b - a for a, b in connected)) * seconds for t, n in counts.items()}
     return (s["deadlines"], counts, (*cpu.by_role(t0, t1), cpu.scheduling("worker")), s.get("trace"),
-            s.get("stop", {}).get("code") if isinstance(s.get("stop"), dict) else s.get("stop"))
+            s.get("stop", {}).get("code") if isinstance(s.get("stop"), dict) else s.get("stop"), split)
 
 
-def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None) -> None:
+def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None, windows_s: float | None) -> None:
     """One run in this process (the server), its numbers as one JSON line for the parent."""
     import mmr_server
 
-    d, counts, (span_s, by_role, worker_sched), trace, stop = _run(seconds, live, trace, viewer_nice)
+    d, counts, (span_s, by_role, worker_sched), trace, stop, split = _run(seconds, live, trace, viewer_nice, windows_s)
     print("RESULT " + json.dumps({"deadlines": d, "stop": stop, "counts": counts, "span_s": span_s, "cpu_s": by_role,
-                                  "worker_sched": worker_sched, "trace": trace,
+                                  "worker_sched": worker_sched, "trace": trace, "windows": split,
                                   "code": str(Path(mmr_server.__file__).parents[1])}, default=str), flush=True)
 
 
-def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: str = "0") -> dict | None:
+def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: str = "0",
+           windows_s: float | None = None) -> dict | None:
     """A run in a fresh interpreter; `tree`: put that source tree first on the path (a baseline)."""
     env = dict(os.environ)
     if tree:
         env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
     cmd = [sys.executable, __file__, "--one", "live" if live else "bare", "--seconds", str(seconds),
-           "--viewer-nice", viewer, *(["--trace"] if trace else [])]
+           "--viewer-nice", viewer, *(["--trace"] if trace else []),
+           *(["--windows", str(windows_s)] if windows_s else [])]
     # cwd too: `python -m mmr_server.trace_worker` puts the working directory first on its path.
     p = subprocess.run(cmd, env=env, cwd=tree or ROOT, capture_output=True, text=True, timeout=seconds * 3 + 240)
     for line in p.stdout.splitlines():
@@ -223,6 +297,41 @@ def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: st
     tail = (p.stdout + p.stderr).strip().splitlines()[-3:]
     print(f"    run failed (exit {p.returncode}): {' | '.join(tail)}", flush=True)
     return None
+
+
+def _main_windows(args) -> None:
+    """Each run: the viewer in and out in turns; per run and over all runs, connected against away."""
+    print(f"sync_box real time with --live{', traced' if args.trace else ''}, {args.seconds:g} s per run, "
+          f"{args.rounds} runs; the viewer connected {args.windows:g} s and away {args.windows:g} s in turn; "
+          f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
+
+    def show(c: dict) -> str:
+        text = (f"{c['pairs']} window pairs; p50 connected / away {c['on_p50_us']:.0f} / {c['off_p50_us']:.0f} us; "
+                f"p99 {c['on_p99_us']:.0f} / {c['off_p99_us']:.0f} us: {c['ratio'] * 100:+.1f} % "
+                f"(95 % interval {c['ci'][0] * 100:+.1f} .. {c['ci'][1] * 100:+.1f} %)")
+        if "a_a" in c:
+            text += (f"; noise floor, gaps against gaps {c['a_a'] * 100:+.1f} % "
+                     f"({c['a_a_ci'][0] * 100:+.1f} .. {c['a_a_ci'][1] * 100:+.1f} %)")
+        return text
+
+    pooled = []
+    for i in range(args.rounds):
+        r = _spawn(args.seconds, True, None, args.trace, "0", args.windows)
+        pairs = (r or {}).get("windows")
+        if not pairs:
+            print(f"run {i}: {'failed' if r is None else 'no whole window pair'}", flush=True)
+            continue
+        pooled += pairs
+        rates = {t: round(n / args.seconds, 1) for t, n in sorted(r["counts"].items())}
+        print(f"run {i}: {show(_compare(pairs))}; fallback {r['deadlines']['fallback_ticks']}; stop {r['stop']}",
+              flush=True)
+        span_s = r["span_s"]
+        if span_s:
+            print("    CPU over the run's 10-90 %, % of one core: "
+                  + ", ".join(f"{k} {v / span_s * 100:.1f} %" for k, v in sorted(r["cpu_s"].items()))
+                  + f"; viewer received per connected s: {rates}", flush=True)
+    if pooled:
+        print(f"all runs: {show(_compare(pooled))}; target <= +10 %")
 
 
 def main() -> None:
@@ -237,12 +346,18 @@ def main() -> None:
                     "the viewer at nice 19: which of the worker and the viewer moves the loop")
     ap.add_argument("--repeat-baseline", action="store_true", help="also a second run without a live view per "
                     "round: its ratio to the first is the noise floor of the comparison")
+    ap.add_argument("--windows", type=float, metavar="S", help="instead: in each run (all with --live), the "
+                    "viewer connects for S s and leaves for S s in turn; the round trips of the ticks while it "
+                    "was connected are compared with those of the gaps, within the run")
     ap.add_argument("--one", choices=("bare", "live"), help=argparse.SUPPRESS)
     ap.add_argument("--viewer-nice", default="0", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         viewer_nice = None if args.viewer_nice == "none" else int(args.viewer_nice)
-        _child(args.seconds, args.one == "live", args.trace, viewer_nice)
+        _child(args.seconds, args.one == "live", args.trace, viewer_nice, args.windows)
+        return
+    if args.windows:
+        _main_windows(args)
         return
     variants = [("no live view", False, None, "0"), ("live + viewer", True, None, "0")]
     if args.baseline_tree:

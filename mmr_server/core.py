@@ -811,6 +811,7 @@ class ServerCore:
         clock = self._clock
         start = clock()
         tm = run.timing
+        tm.start[k] = start  # so a benchmark can tell which ticks fell in which window of its own
         tm.lateness[k] = start - trigger_ns
         if run._last_start_ns:
             tm.interval[k] = start - run._last_start_ns

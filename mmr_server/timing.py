@@ -20,6 +20,7 @@ class TimingLog:
 
     n_ticks: int
     n_robots: int = 1
+    start: np.ndarray = field(init=False)  # tick start on the core's clock (real time: monotonic ns)
     lateness: np.ndarray = field(init=False)  # tick start - its trigger (the period's first State)
     interval: np.ndarray = field(init=False)  # tick start - previous tick start
     slack: np.ndarray = field(init=False)  # trigger + one period - commands written
@@ -31,7 +32,7 @@ class TimingLog:
     late_ticks: int = 0  # ticks whose commands went out more than a period after their trigger
 
     def __post_init__(self) -> None:
-        for name in ("lateness", "interval", "slack", "decode", "reference", "control", "encode"):
+        for name in ("start", "lateness", "interval", "slack", "decode", "reference", "control", "encode"):
             setattr(self, name, np.full(self.n_ticks, np.nan))
         self.round_trip = np.full((self.n_ticks, self.n_robots), np.nan)
 
