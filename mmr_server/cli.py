@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import signal
 import sys
 import time
@@ -54,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--live", nargs="?", const="", default=None, metavar="HOST:PORT",
                    help="publish each run live over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
                         "group i of the configuration uses PORT + i)")
+    s.add_argument("--live-rate", type=_rate_hz, default=None, metavar="HZ",
+                   help="the live view's rate per topic, in Hz (default 60; 0: every tick). With a trace written "
+                        "in the same run, 30 moved the loop's round-trip p99 less with a viewer (docs/traces.md)")
     s.add_argument("--summary-dir", type=Path, help="write a JSON summary of every run here")
     r = sub.add_parser("run", help="run one scenario against the bundled emulator, to the end")
     r.add_argument("scenario", type=Path)
@@ -63,6 +67,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--trace", type=Path, help="write the run's MCAP trace here")
     r.add_argument("--live", nargs="?", const="", default=None, metavar="HOST:PORT",
                    help="publish the run live over the Foxglove WebSocket protocol (default 127.0.0.1:8765)")
+    r.add_argument("--live-rate", type=_rate_hz, default=None, metavar="HZ",
+                   help="the live view's rate per topic, in Hz (default 60; 0: every tick). With a trace written "
+                        "in the same run, 30 moved the loop's round-trip p99 less with a viewer (docs/traces.md)")
     r.add_argument("--summary", type=Path, help="write the run's JSON summary here")
     r.add_argument("--plots", type=Path, help="write the paper's figures (PNG) from the trace into this directory")
     r.add_argument("--timeout", type=float, default=None, help="give up after this many wall-clock seconds")
@@ -84,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_logging(args.log_level)
     try:
+        if getattr(args, "live_rate", None) is not None and args.live is None:
+            raise ConfigError("--live-rate needs --live")
         if args.command == "serve":
             return _serve(args)
         if args.command == "sweep":
@@ -113,7 +122,7 @@ def _run(args) -> int:
         outcome = runner.run(
             run_scenario(
                 args.scenario, lockstep=lockstep, trace_path=trace, timeout_s=args.timeout,
-                live=_live_address(args.live), client=args.client,
+                live=_live_address(args.live), live_rate_hz=args.live_rate, client=args.client,
                 settings=emulator_settings(stale_periods=args.stale_periods,
                                            command_timeout_periods=max(3, args.stale_periods)),
                 progress_stream=None if args.no_progress else sys.stderr,
@@ -216,7 +225,8 @@ def _serve(args) -> int:
     async def main_async() -> None:
         server = ControlServer(
             dep, on_run_end=on_end,
-            recorder_factory=trace_recorder_factory(path_for if trace_dir else None, live_for if live else None)
+            recorder_factory=trace_recorder_factory(path_for if trace_dir else None, live_for if live else None,
+                                                    live_rate_hz=args.live_rate)
             if (trace_dir or live) else None,
         )
         await server.start(args.host, args.port)
@@ -232,6 +242,16 @@ def _serve(args) -> int:
     with asyncio.Runner(loop_factory=factory) as runner:
         runner.run(main_async())
     return EXIT_OK
+
+
+def _rate_hz(text: str) -> float:
+    try:
+        hz = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of Hz") from None
+    if not (math.isfinite(hz) and hz >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: the rate must be a finite number of Hz, 0 or more")
+    return hz
 
 
 def _live_address(text: str | None) -> tuple[str, int] | None:

@@ -107,9 +107,10 @@ def emulator_config(scenario: Scenario) -> dict[str, Any]:
     return cfg
 
 
-def trace_recorder_factory(path_for_run, live_for_run=None):
+def trace_recorder_factory(path_for_run, live_for_run=None, *, live_rate_hz: float | None = None):
     """A `ControlServer` recorder factory: one MCAP trace per run (`path_for_run(run)`, or None for no
-    file) and/or a live view (`live_for_run(run)` -> (host, port)), written by a worker process."""
+    file) and/or a live view (`live_for_run(run)` -> (host, port); `live_rate_hz` per topic, default
+    mmr_trace.live.DEFAULT_RATE_HZ), written by a worker process."""
 
     async def factory(run: Run):
         from .trace_worker import TraceWorker
@@ -133,7 +134,7 @@ def trace_recorder_factory(path_for_run, live_for_run=None):
         # and counted). Lockstep has no deadline to miss, so nothing is ever dropped there.
         return await TraceWorker.start(
             str(path) if path else None, metadata, plan, run.log_handle, realtime=not run.lockstep,
-            live=live_for_run(run) if live_for_run is not None else None,
+            live=live_for_run(run) if live_for_run is not None else None, live_rate_hz=live_rate_hz,
         )
 
     return factory
@@ -250,6 +251,7 @@ async def run_scenario(
     lockstep: bool = True,
     trace_path: str | Path | None = None,
     live: tuple[str, int] | None = None,
+    live_rate_hz: float | None = None,
     emulator_cmd: list[str] | None = None,
     extra_emulator_args: list[str] | None = None,
     settings: ServerSettings | None = None,
@@ -297,7 +299,7 @@ async def run_scenario(
     factory = None
     if trace_path or live:
         factory = trace_recorder_factory((lambda run: trace_path) if trace_path else None,
-                                         (lambda run: live) if live else None)
+                                         (lambda run: live) if live else None, live_rate_hz=live_rate_hz)
     server = ControlServer(deployment, recorder_factory=factory)
     host, port = await server.start(host="127.0.0.1", port=0)
     errors: list[str] = []

@@ -11,6 +11,7 @@ import json
 import threading
 import tomllib
 
+import pytest
 import tomli_w
 
 from mmr_server.runner import emulator_settings, run_scenario
@@ -65,3 +66,52 @@ def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_fram
     times = [t for t, _ in ctrl]
     assert all(b - a >= 1e9 / 60 for a, b in zip(times, times[1:], strict=False))
     assert len({m["k"] for _, m in ctrl}) == len(ctrl)
+
+
+def test_a_traced_live_run_writes_every_tick_to_the_file_and_shows_the_same_rows_live(tmp_path):
+    from mmr_trace import open_trace
+
+    data = tomllib.loads((SCENARIOS / "tracking_circle.toml").read_text())
+    data["duration_s"] = 1.0
+    data["criteria"] = [{"metric": "completed"}]
+    path = tmp_path / "circle.toml"
+    path.write_text(tomli_w.dumps(data))
+    port = free_port()
+    stop, got = threading.Event(), {}
+    client = threading.Thread(target=_client, args=(port, stop, got), daemon=True)
+    client.start()
+    try:
+        out = asyncio.run(run_scenario(path, lockstep=True, live=("127.0.0.1", port), trace_path=tmp_path / "run.mcap",
+                                       live_rate_hz=30.0, settings=PATIENT_LOCKSTEP, timeout_s=HANG_GUARD_S))
+    finally:
+        stop.set()
+        client.join(10)
+    assert out.ok, out.errors
+    s = out.result.summary
+    ticks, tr = s["ticks"], s["trace"]
+    # With a file the worker gets every frame and tick (no thinning at the source) and writes them all.
+    assert "error" not in tr and tr["dropped_total"] == 0, tr
+    assert tr["sent_to_worker"]["tick"] == ticks and tr["ticks_recorded"] == ticks, tr
+    assert tr["sent_to_worker"]["frame"] >= 2 * ticks and "not_sent_live_only" not in tr
+    control = S.robot_topic("youbot", "control")
+    in_file = {m.json()["k"]: m.json() for m in open_trace(tmp_path / "run.mcap").messages([control])}
+    assert sorted(in_file) == list(range(ticks))
+    # The viewer saw the run thinned to the rate asked for (30 Hz), each row equal to the file's row of its tick.
+    seen = got.get(control, [])
+    assert seen, sorted(got)
+    times = [t for t, _ in seen]
+    assert all(b - a >= 1e9 / 30 for a, b in zip(times, times[1:], strict=False))
+    assert all(msg == in_file[msg["k"]] for _, msg in seen)
+
+
+def test_live_rate_is_checked_and_needs_live(tmp_path, capsys):
+    from mmr_server.cli import EXIT_USAGE, main
+
+    scenario = str(SCENARIOS / "tracking_circle.toml")
+    for bad in ("-1", "nan", "fast"):
+        with pytest.raises(SystemExit) as exc:
+            main(["run", scenario, "--live", "127.0.0.1:0", "--live-rate", bad])
+        assert exc.value.code == 2
+        assert "--live-rate" in capsys.readouterr().err
+    assert main(["run", scenario, "--live-rate", "30"]) == EXIT_USAGE
+    assert "--live-rate needs --live" in capsys.readouterr().err
