@@ -51,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import child_pids  # noqa: E402
 
 _TICK_S = 1 / os.sysconf("SC_CLK_TCK")
+_RATE_HZ: float | None = None  # --rate, handed to each run
 _POLICIES = {0: "normal", 3: "batch", 5: "idle", 1: "fifo", 2: "rr"}
 
 
@@ -230,7 +231,7 @@ def _compare(pairs: list[tuple[list[float], list[float]]], resamples: int = 1000
 
 
 def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | None = 0, windows_s: float | None = None,
-         ) -> tuple[dict, dict, tuple, dict | None, str | None, list]:
+         rate_hz: float | None = None) -> tuple[dict, dict, tuple, dict | None, str | None, list]:
     """`viewer_nice`: the viewer process's nice value; None: live view published, no viewer."""
     data = tomllib.loads((ROOT / "scenarios" / "sync_box.toml").read_text())
     data["duration_s"] = seconds
@@ -251,7 +252,8 @@ def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | Non
             out = asyncio.run(run_scenario(p, lockstep=False, timeout_s=seconds * 3 + 60,
                                            trace_path=Path(tmp) / "run.mcap" if trace else None,
                                            settings=emulator_settings(stale_periods=100, command_timeout_periods=100),
-                                           live=("127.0.0.1", port) if live else None, progress_stream=marks))
+                                           live=("127.0.0.1", port) if live else None, live_rate_hz=rate_hz,
+                                           progress_stream=marks))
             stop.set()
         connected: list = []
         if viewer is not None:
@@ -270,11 +272,13 @@ def _run(seconds: float, live: bool, trace: bool = False, viewer_nice: int | Non
             s.get("stop", {}).get("code") if isinstance(s.get("stop"), dict) else s.get("stop"), split)
 
 
-def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None, windows_s: float | None) -> None:
+def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None, windows_s: float | None,
+           rate_hz: float | None) -> None:
     """One run in this process (the server), its numbers as one JSON line for the parent."""
     import mmr_server
 
-    d, counts, (span_s, by_role, worker_sched), trace, stop, split = _run(seconds, live, trace, viewer_nice, windows_s)
+    d, counts, (span_s, by_role, worker_sched), trace, stop, split = _run(seconds, live, trace, viewer_nice, windows_s,
+                                                                         rate_hz)
     print("RESULT " + json.dumps({"deadlines": d, "stop": stop, "counts": counts, "span_s": span_s, "cpu_s": by_role,
                                   "worker_sched": worker_sched, "trace": trace, "windows": split,
                                   "code": str(Path(mmr_server.__file__).parents[1])}, default=str), flush=True)
@@ -288,7 +292,8 @@ def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: st
         env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
     cmd = [sys.executable, __file__, "--one", "live" if live else "bare", "--seconds", str(seconds),
            "--viewer-nice", viewer, *(["--trace"] if trace else []),
-           *(["--windows", str(windows_s)] if windows_s else [])]
+           *(["--windows", str(windows_s)] if windows_s else []),
+           *(["--rate", str(_RATE_HZ)] if _RATE_HZ is not None else [])]
     # cwd too: `python -m mmr_server.trace_worker` puts the working directory first on its path.
     p = subprocess.run(cmd, env=env, cwd=tree or ROOT, capture_output=True, text=True, timeout=seconds * 3 + 240)
     for line in p.stdout.splitlines():
@@ -349,13 +354,17 @@ def main() -> None:
     ap.add_argument("--windows", type=float, metavar="S", help="instead: in each run (all with --live), the "
                     "viewer connects for S s and leaves for S s in turn; the round trips of the ticks while it "
                     "was connected are compared with those of the gaps, within the run")
+    ap.add_argument("--rate", type=float, metavar="HZ", help="the live view's rate per topic "
+                    "(mmr-server's --live-rate; default mmr_trace.live.DEFAULT_RATE_HZ)")
     ap.add_argument("--one", choices=("bare", "live"), help=argparse.SUPPRESS)
     ap.add_argument("--viewer-nice", default="0", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         viewer_nice = None if args.viewer_nice == "none" else int(args.viewer_nice)
-        _child(args.seconds, args.one == "live", args.trace, viewer_nice, args.windows)
+        _child(args.seconds, args.one == "live", args.trace, viewer_nice, args.windows, args.rate)
         return
+    global _RATE_HZ  # each run's command line carries it
+    _RATE_HZ = args.rate
     if args.windows:
         _main_windows(args)
         return
