@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mmr_model import ee_positions
+from mmr_model import ee_pose, ee_positions
 from mmr_model.compiled import ChainArrays, Scratch
 
 from .control.estimation import GroupEstimator
@@ -42,7 +42,7 @@ from .control.laws import (
     new_bank,
     wrap_angle,
 )
-from .control.stability import stability_rows
+from .control.stability import stability_rows, stability_values
 from .plan import GroupPlan
 
 __all__ = [
@@ -278,6 +278,9 @@ class GroupController:
         self.phase_ns = [t_frames - t_start, ref_ns, t_end - t_frames - ref_ns]
 
 
+_ROW_BY_ROW = 4  # fill_derived: up to this many rows, the scalar functions (cheaper for a few rows)
+
+
 def fill_derived(plan: GroupPlan, log: RunLog, stop: int | None = None) -> None:
     """Rows up to `stop` (default: every tick done) of what only the log needs: EE poses (eq. 17)
     and the values of conditions (39)-(40). Rows already filled are not computed again.
@@ -291,6 +294,14 @@ def fill_derived(plan: GroupPlan, log: RunLog, stop: int | None = None) -> None:
         return
     for r, rl in zip(plan.robots, log.robots, strict=True):
         kin = r.model.kin
+        if stop - start <= _ROW_BY_ROW:
+            # A trace worker follows a real-time run one row at a time, where the array passes cost
+            # ~7x the scalar functions they are tested against (test_kinematics, test_laws).
+            for j in range(start, stop):
+                rl.ee[j] = ee_pose(kin, rl.q[j])[:3]
+                rl.ee_d[j] = ee_pose(kin, rl.q_d[j])[:3]
+                rl.stability[j] = stability_values(r.gains, float(rl.eta_d[j, 0]), rl.e_r[j], rl.e_eta[j])
+            continue
         rows = slice(start, stop)
         rl.ee[rows] = ee_positions(kin, rl.q[rows])
         rl.ee_d[rows] = ee_positions(kin, rl.q_d[rows])
