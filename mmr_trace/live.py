@@ -40,7 +40,7 @@ from typing import Any
 
 from . import schemas as S
 from .scene import ENTITIES_TOPIC, SCENE_TF_TOPIC, SCHEMAS, BoxSpec, Scene
-from .writer import _finite_only, _json_default  # the trace's JSON rules, shared
+from .writer import encode_json  # the trace's JSON rules, shared
 
 __all__ = [
     "DEFAULT_HOST", "DEFAULT_PORT", "DEFAULT_RATE_HZ", "LiveTee", "LiveUnavailable", "LiveView", "RateGate",
@@ -95,10 +95,6 @@ def parse_live_address(text: str | None) -> tuple[str, int]:
     if not 0 <= p <= 65535:
         raise ValueError(f"--live {text!r}: port out of range")
     return (host.strip("[]") or DEFAULT_HOST), p
-
-
-def _encode(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default).encode()
 
 
 def _stamp(t_ns: int) -> dict[str, int]:
@@ -263,9 +259,7 @@ class LiveView:
         if ch is None:
             return False
         try:
-            data = _encode(obj)
-        except ValueError:  # NaN or inf somewhere: null, as the trace writes them
-            data = _encode(_finite_only(obj))
+            data = encode_json(obj)  # NaN or inf: null, as the trace writes them
         except TypeError:
             self.errors += 1
             return False
@@ -285,9 +279,7 @@ class LiveView:
                 self._last_entities_ns = t_ns
         if self._due(SCENE_TF_TOPIC, t_ns) is None:
             return False
-        self._channels[SCENE_TF_TOPIC].log(
-            json.dumps(self._scene.transforms(t_ns, rows), separators=(",", ":")).encode(), log_time=t_ns
-        )
+        self._channels[SCENE_TF_TOPIC].log(encode_json(self._scene.transforms(t_ns, rows)), log_time=t_ns)
         return True
 
     def rates(self, duration_s: float) -> dict[str, float]:

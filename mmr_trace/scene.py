@@ -344,6 +344,8 @@ def write_scene(trace, path, *, box: BoxSpec | None = None) -> dict[str, Any]:
 
     from mcap.writer import CompressionType, Writer
 
+    from .writer import encode_json
+
     robots, notes = trace_descriptions(trace)
     if box is None:
         box = box_of_trace(trace)
@@ -363,8 +365,8 @@ def write_scene(trace, path, *, box: BoxSpec | None = None) -> dict[str, Any]:
             ch[topic] = w.register_channel(topic, "json", sid)
 
         def emit(topic: str, t_ns: int, obj: Any, seq: int = 0) -> None:
-            data = json.dumps(obj, separators=(",", ":")).encode()
-            w.add_message(ch[topic], log_time=t_ns, publish_time=t_ns, data=data, sequence=seq & 0xFFFFFFFF)
+            w.add_message(ch[topic], log_time=t_ns, publish_time=t_ns, data=encode_json(obj),
+                          sequence=seq & 0xFFFFFFFF)
 
         for m in trace.messages(list(topics)):
             d = json.loads(m.data)
