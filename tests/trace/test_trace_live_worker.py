@@ -31,7 +31,9 @@ def _client(port: int, stop: threading.Event, got: dict) -> None:
     watch(port, stop, keep, connect_attempts=1200, poll_s=0.2)  # bounded: 60 s for the worker to start
 
 
-def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_frame(tmp_path):
+def _watched_run(tmp_path, **run_kw):
+    """A 1 s lockstep cut of the circle with --live, a client subscribed from the start: (outcome,
+    {topic: [(log time, message)]})."""
     data = tomllib.loads((SCENARIOS / "tracking_circle.toml").read_text())
     data["duration_s"] = 1.0
     data["criteria"] = [{"metric": "completed"}]  # a 1 s cut of the circle meets no accuracy criterion
@@ -43,11 +45,16 @@ def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_fram
     client.start()
     try:
         out = asyncio.run(run_scenario(path, lockstep=True, live=("127.0.0.1", port), settings=PATIENT_LOCKSTEP,
-                                       timeout_s=HANG_GUARD_S))
+                                       timeout_s=HANG_GUARD_S, **run_kw))
     finally:
         stop.set()
         client.join(10)
     assert out.ok, out.errors
+    return out, got
+
+
+def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_frame(tmp_path):
+    out, got = _watched_run(tmp_path)
     s = out.result.summary
     tr = s["trace"]
     assert "error" not in tr and tr["dropped_total"] == 0, tr
@@ -71,22 +78,7 @@ def test_a_live_only_run_sends_the_worker_no_frames_and_one_tick_per_viewer_fram
 def test_a_traced_live_run_writes_every_tick_to_the_file_and_shows_the_same_rows_live(tmp_path):
     from mmr_trace import open_trace
 
-    data = tomllib.loads((SCENARIOS / "tracking_circle.toml").read_text())
-    data["duration_s"] = 1.0
-    data["criteria"] = [{"metric": "completed"}]
-    path = tmp_path / "circle.toml"
-    path.write_text(tomli_w.dumps(data))
-    port = free_port()
-    stop, got = threading.Event(), {}
-    client = threading.Thread(target=_client, args=(port, stop, got), daemon=True)
-    client.start()
-    try:
-        out = asyncio.run(run_scenario(path, lockstep=True, live=("127.0.0.1", port), trace_path=tmp_path / "run.mcap",
-                                       live_rate_hz=30.0, settings=PATIENT_LOCKSTEP, timeout_s=HANG_GUARD_S))
-    finally:
-        stop.set()
-        client.join(10)
-    assert out.ok, out.errors
+    out, got = _watched_run(tmp_path, trace_path=tmp_path / "run.mcap", live_rate_hz=30.0)
     s = out.result.summary
     ticks, tr = s["ticks"], s["trace"]
     # With a file the worker gets every frame and tick (no thinning at the source) and writes them all.
