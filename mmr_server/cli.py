@@ -56,8 +56,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="publish each run live over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
                         "group i of the configuration uses PORT + i)")
     s.add_argument("--live-rate", type=_rate_hz, default=None, metavar="HZ",
-                   help="the live view's rate per topic, in Hz (default 60; 0: every tick). With a trace written "
-                        "in the same run, 30 moved the loop's round-trip p99 less with a viewer (docs/traces.md)")
+                   help=_LIVE_RATE_HELP)
     s.add_argument("--summary-dir", type=Path, help="write a JSON summary of every run here")
     r = sub.add_parser("run", help="run one scenario against the bundled emulator, to the end")
     r.add_argument("scenario", type=Path)
@@ -68,8 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--live", nargs="?", const="", default=None, metavar="HOST:PORT",
                    help="publish the run live over the Foxglove WebSocket protocol (default 127.0.0.1:8765)")
     r.add_argument("--live-rate", type=_rate_hz, default=None, metavar="HZ",
-                   help="the live view's rate per topic, in Hz (default 60; 0: every tick). With a trace written "
-                        "in the same run, 30 moved the loop's round-trip p99 less with a viewer (docs/traces.md)")
+                   help=_LIVE_RATE_HELP)
     r.add_argument("--summary", type=Path, help="write the run's JSON summary here")
     r.add_argument("--plots", type=Path, help="write the paper's figures (PNG) from the trace into this directory")
     r.add_argument("--timeout", type=float, default=None, help="give up after this many wall-clock seconds")
@@ -242,6 +240,10 @@ def _serve(args) -> int:
     with asyncio.Runner(loop_factory=factory) as runner:
         runner.run(main_async())
     return EXIT_OK
+
+
+_LIVE_RATE_HELP = ("the live view's rate per topic, in Hz (default 60, a display's frame rate; 0: every tick). "
+                   "The trace file, if any, keeps every tick whatever the rate")
 
 
 def _rate_hz(text: str) -> float:
