@@ -169,6 +169,27 @@ def test_nan_and_inf_become_null(tmp_path):
     assert obj == {"a": None, "b": [1.0, None], "c": 2.5}
 
 
+def test_encode_json_parses_to_what_the_json_module_writes_with_non_finite_values_as_null():
+    import json
+    from pathlib import Path
+
+    from mmr_trace.writer import _finite_only, _json_default, encode_json
+
+    rng = np.random.default_rng(15)
+    floats = [*rng.normal(0, 1e3, 200).tolist(), *(10.0 ** rng.uniform(-300, 300, 200)).tolist(), -0.0, 5e-324,
+              1.7976931348623157e308, 1e-05, 1e16, 0.1]
+    obj = {"floats": floats, "bad": [float("nan"), float("inf"), -float("inf")], "np": np.array([1.5, np.nan]),
+           "np_scalars": [np.float64(2.5), np.float32(0.25), np.int64(-7), np.bool_(True)], 3: "int key",
+           "set": {"b", "a"}, "path": Path("/tmp/x"), "text": "état ✓", "nested": {"t": ({"sec": 1, "nsec": 2},)}}
+    mine = json.loads(encode_json(obj))
+    theirs = json.loads(json.dumps(_finite_only(obj), default=_json_default))
+    assert mine == theirs
+    assert mine["bad"] == [None, None, None] and mine["np"] == [1.5, None] and mine["3"] == "int key"
+    assert all(a == b for a, b in zip(mine["floats"], floats, strict=True))  # every float round-trips exactly
+    with pytest.raises(TypeError):
+        encode_json({"x": object()})
+
+
 def test_round_significant_keeps_ten_digits_and_prints_short():
     a = np.array([0.0, -1.1102230246251565e-16, 3.999999999123, 123456.789012345, 1e-300, np.inf, np.nan, -7e25])
     r = round_significant(a)
