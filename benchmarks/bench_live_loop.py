@@ -51,7 +51,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import child_pids  # noqa: E402
 
 _TICK_S = 1 / os.sysconf("SC_CLK_TCK")
-_RATE_HZ: float | None = None  # --rate, handed to each run
 _POLICIES = {0: "normal", 3: "batch", 5: "idle", 1: "fifo", 2: "rr"}
 
 
@@ -285,7 +284,7 @@ def _child(seconds: float, live: bool, trace: bool, viewer_nice: int | None, win
 
 
 def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: str = "0",
-           windows_s: float | None = None) -> dict | None:
+           windows_s: float | None = None, rate_hz: float | None = None) -> dict | None:
     """A run in a fresh interpreter; `tree`: put that source tree first on the path (a baseline)."""
     env = dict(os.environ)
     if tree:
@@ -293,7 +292,7 @@ def _spawn(seconds: float, live: bool, tree: str | None, trace: bool, viewer: st
     cmd = [sys.executable, __file__, "--one", "live" if live else "bare", "--seconds", str(seconds),
            "--viewer-nice", viewer, *(["--trace"] if trace else []),
            *(["--windows", str(windows_s)] if windows_s else []),
-           *(["--rate", str(_RATE_HZ)] if _RATE_HZ is not None else [])]
+           *(["--rate", str(rate_hz)] if rate_hz is not None else [])]
     # cwd too: `python -m mmr_server.trace_worker` puts the working directory first on its path.
     p = subprocess.run(cmd, env=env, cwd=tree or ROOT, capture_output=True, text=True, timeout=seconds * 3 + 240)
     for line in p.stdout.splitlines():
@@ -321,7 +320,7 @@ def _main_windows(args) -> None:
 
     pooled = []
     for i in range(args.rounds):
-        r = _spawn(args.seconds, True, None, args.trace, "0", args.windows)
+        r = _spawn(args.seconds, True, None, args.trace, "0", args.windows, args.rate)
         pairs = (r or {}).get("windows")
         if not pairs:
             print(f"run {i}: {'failed' if r is None else 'no whole window pair'}", flush=True)
@@ -363,8 +362,6 @@ def main() -> None:
         viewer_nice = None if args.viewer_nice == "none" else int(args.viewer_nice)
         _child(args.seconds, args.one == "live", args.trace, viewer_nice, args.windows, args.rate)
         return
-    global _RATE_HZ  # each run's command line carries it
-    _RATE_HZ = args.rate
     if args.windows:
         _main_windows(args)
         return
@@ -384,7 +381,7 @@ def main() -> None:
         # slower more often than not, and a fixed order would charge that to one variant.
         order = variants[round_i % len(variants):] + variants[:round_i % len(variants)]
         for name, live, tree, viewer in order:
-            r = _spawn(args.seconds, live, tree, args.trace, viewer)
+            r = _spawn(args.seconds, live, tree, args.trace, viewer, rate_hz=args.rate)
             if r is None:
                 print(f"{name}: run failed", flush=True)
                 continue
