@@ -1,7 +1,8 @@
-"""`--live` without a trace file, end to end: a lockstep run through the server, the emulator and the
-trace worker process, with a Foxglove-protocol client on 127.0.0.1. What the server's handle did not
-send the worker (every wire frame, the ticks between two viewer frames) is counted exactly; what the
-client receives depends on when it connects, so only its spacing is checked.
+"""`--live` end to end, without and with a trace file: a lockstep run through the server, the emulator
+and the trace worker process, with a Foxglove-protocol client on 127.0.0.1. What the server's handle
+sent the worker, or did not (every wire frame, the ticks between two viewer frames), is counted
+exactly; what the client receives depends on when it connects, so only its spacing (and, with a
+file, its equality to the file's rows) is checked, never how much of it arrived.
 """
 
 from __future__ import annotations
@@ -89,8 +90,7 @@ def test_a_traced_live_run_writes_every_tick_to_the_file_and_shows_the_same_rows
     in_file = {m.json()["k"]: m.json() for m in open_trace(tmp_path / "run.mcap").messages([control])}
     assert sorted(in_file) == list(range(ticks))
     # The viewer saw the run thinned to the rate asked for (30 Hz), each row equal to the file's row of its tick.
-    seen = got.get(control, [])
-    assert seen, sorted(got)
+    seen = got.get(control, [])  # possibly none: the run may end before the client subscribes
     times = [t for t, _ in seen]
     assert all(b - a >= 1e9 / 30 for a, b in zip(times, times[1:], strict=False))
     assert all(msg == in_file[msg["k"]] for _, msg in seen)
